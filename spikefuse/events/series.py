@@ -68,4 +68,8 @@ class SampleHoldSeries:
 
     def to_memory(self) -> SampleHoldSeries:
         """A copy whose values are a numpy array (reads a lazy on-disk dataset)."""
-        return SampleHoldSeries(self.t_us.copy(), np.asarray(self.values[:]), self.name)
+        if hasattr(self.values, "shape"):  # numpy arrays and h5py datasets slice in one read
+            values = np.asarray(self.values[:])
+        else:
+            values = np.stack([np.asarray(self.values[i]) for i in range(len(self.values))])
+        return SampleHoldSeries(self.t_us.copy(), values, self.name)

@@ -1,0 +1,37 @@
+"""``spikefuse convert IN OUT.h5``: any supported input to the project's HDF5 format."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+HELP = "convert any supported input to the project's HDF5 recording format"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("input", help="recording: .h5, .aedat4, .npy/.npz, RPG folder or video")
+    parser.add_argument("output", help="output .h5 file")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    parser.add_argument("--max-frames", type=int, default=None,
+                        help="videos only: convert at most this many frames")
+    parser.add_argument("--video-mode", choices=("dvs", "diff"), default=None,
+                        help="videos only: DVS emulation or frame differencing")
+
+
+def run(args: argparse.Namespace) -> int:
+    from spikefuse.events.hdf5 import convert_to_hdf5
+
+    out = Path(args.output)
+    if out.suffix.lower() not in (".h5", ".hdf5"):
+        raise ValueError(f"output must end in .h5 or .hdf5; got {out.name}")
+    kwargs = {}
+    if args.max_frames is not None:
+        kwargs["max_frames"] = args.max_frames
+    if args.video_mode is not None:
+        kwargs["mode"] = args.video_mode
+    start = time.perf_counter()
+    convert_to_hdf5(args.input, out, overwrite=args.overwrite, **kwargs)
+    elapsed = time.perf_counter() - start
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB) in {elapsed:.2f} s")
+    return 0

@@ -1,0 +1,48 @@
+"""``spikefuse inspect PATH``: what a recording holds."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+HELP = "show duration, events, rate, sensor size and streams of a recording"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("path", help="recording: .h5, .aedat4, .npy/.npz, RPG folder or video")
+    parser.add_argument("--json", action="store_true", help="print the facts as JSON")
+    parser.add_argument("--max-frames", type=int, default=None,
+                        help="videos only: emulate events for at most this many frames")
+
+
+def format_summary(summary: dict) -> str:
+    """Renders :meth:`Recording.summary` as aligned ``key: value`` lines."""
+    lines = []
+    for key, value in summary.items():
+        if isinstance(value, float):
+            value = f"{value:,.6g}"
+        elif isinstance(value, int):
+            value = f"{value:,}"
+        elif isinstance(value, list):
+            value = " ".join(str(v) for v in value) if key == "streams" else \
+                "×".join(str(v) for v in value)
+        elif isinstance(value, dict):
+            value = ", ".join(f"{k}={v:.6g}" if isinstance(v, float) else f"{k}={v}"
+                              for k, v in value.items())
+        lines.append(f"{key:>22}: {value}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from spikefuse.events import open_recording
+
+    kwargs = {}
+    if args.max_frames is not None:
+        kwargs["max_frames"] = args.max_frames
+    with open_recording(args.path, **kwargs) as rec:
+        summary = {"path": str(args.path), **rec.summary()}
+    if args.json:
+        print(json.dumps(summary, indent=2, default=str))
+    else:
+        print(format_summary(summary))
+    return 0
