@@ -1,6 +1,7 @@
 """Events: the one event dtype, epochs, sample-and-hold series, recordings and their formats."""
 
 from spikefuse.events.epochs import (
+    CountFrameBuffer,
     Epoch,
     count_frame,
     count_frames,
@@ -37,6 +38,7 @@ __all__ = [
     "EVENT_FIELDS",
     "ArrayEventSource",
     "CameraIntrinsics",
+    "CountFrameBuffer",
     "Epoch",
     "EventSource",
     "GroundTruth",

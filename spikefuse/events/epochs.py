@@ -102,9 +102,34 @@ def iter_epochs(
 
 
 @numba.njit(cache=True, nogil=True)
-def _accumulate(x, y, width, out):
+def _first_outside(x, y, width, height):
+    for i in range(x.shape[0]):
+        if x[i] >= width or y[i] >= height:
+            return i
+    return -1
+
+
+@numba.njit(cache=True, nogil=True)
+def _accumulate(x, y, out):
     for i in range(x.shape[0]):
         out[y[i], x[i]] += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _recount(prev_x, prev_y, x, y, out):
+    for i in range(prev_x.shape[0]):
+        out[prev_y[i], prev_x[i]] -= 1
+    for i in range(x.shape[0]):
+        out[y[i], x[i]] += 1
+
+
+def _check_inside(events: np.ndarray, width: int, height: int) -> None:
+    i = _first_outside(events["x"], events["y"], width, height)
+    if i >= 0:
+        raise ValueError(
+            f"event {i} at (x={int(events['x'][i])}, y={int(events['y'][i])}) lies outside the "
+            f"sensor (W, H)=({width}, {height})"
+        )
 
 
 def count_frame(
@@ -135,15 +160,55 @@ def count_frame(
         out.fill(0)
     if events.size == 0:
         return out
-    x = events["x"]
-    y = events["y"]
-    if int(x.max()) >= width or int(y.max()) >= height:
-        raise ValueError(
-            f"events lie outside the sensor {sensor_size}: max x={int(x.max())}, "
-            f"max y={int(y.max())}"
-        )
-    _accumulate(x, y, width, out)
+    _check_inside(events, width, height)
+    _accumulate(events["x"], events["y"], out)
     return out
+
+
+class CountFrameBuffer:
+    """A reusable per-epoch count frame that clears in O(events) instead of O(H·W).
+
+    ``update(events)`` un-counts the previous epoch's events and counts the new ones, so a stream
+    of sparse epochs never pays for zeroing the whole frame. The returned frame is the buffer
+    itself: read it (or copy it) before the next ``update`` and do not write to it.
+
+    Args:
+        sensor_size: ``(W, H)`` in px.
+    """
+
+    def __init__(self, sensor_size: tuple[int, int]):
+        self.width, self.height = check_sensor_size(sensor_size)
+        self.frame = np.zeros((self.height, self.width), dtype=np.int32)
+        self._prev_x = np.zeros(0, dtype=np.uint16)
+        self._prev_y = np.zeros(0, dtype=np.uint16)
+
+    def update(self, events: np.ndarray) -> np.ndarray:
+        """Counts ``events`` into the buffer (cleared of the previous epoch).
+
+        Returns:
+            The ``(H, W)`` int32 count frame (the internal buffer).
+
+        Raises:
+            ValueError: when an event lies outside the sensor (the buffer is then cleared).
+        """
+        x, y = events["x"], events["y"]
+        try:
+            _check_inside(events, self.width, self.height)
+        except ValueError:
+            self.reset()
+            raise
+        if self._prev_x.size > self.frame.size // 8:
+            self.frame.fill(0)
+            _accumulate(x, y, self.frame)
+        else:
+            _recount(self._prev_x, self._prev_y, x, y, self.frame)
+        self._prev_x, self._prev_y = x, y
+        return self.frame
+
+    def reset(self) -> None:
+        """Zeroes the buffer."""
+        self.frame.fill(0)
+        self._prev_x = self._prev_y = np.zeros(0, dtype=np.uint16)
 
 
 def count_frames(

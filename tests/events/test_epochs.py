@@ -3,7 +3,14 @@
 import numpy as np
 import pytest
 
-from spikefuse.events import count_frame, count_frames, iter_epochs, make_events, slice_time
+from spikefuse.events import (
+    CountFrameBuffer,
+    count_frame,
+    count_frames,
+    iter_epochs,
+    make_events,
+    slice_time,
+)
 from spikefuse.events.epochs import epoch_edges
 
 
@@ -82,3 +89,14 @@ def test_count_frames_stack_sums_to_total(rng):
     assert frames.shape[1:] == (6, 8)
     assert frames.sum() == ev.size
     assert np.array_equal(frames.sum(axis=0), count_frame(ev, (8, 6)))
+
+
+def test_count_frame_buffer_equals_fresh_frames(rng):
+    ev = _random_events(rng, 30_000, 21, 13, 200_000)
+    buf = CountFrameBuffer((21, 13))
+    for e in iter_epochs(ev, 1000):  # sparse and (via the fill fallback) dense epochs alike
+        assert np.array_equal(buf.update(e.events), count_frame(e.events, (21, 13)))
+    bad = make_events([0], [21], [0])
+    with pytest.raises(ValueError, match="outside the sensor"):
+        buf.update(bad)
+    assert not buf.frame.any()
