@@ -186,6 +186,9 @@ class GroundTruth:
         box: ``(x, y, w, h)`` in px, top-left corner, shape ``(N, 4)``; NaN where not visible.
         visible: target in view, shape ``(N,)`` bool.
         distance_m: camera–target distance in m, shape ``(N,)``; NaN when unknown.
+        labelled_until_us: end (µs, exclusive) of the labelled span, for labels that stop before
+            the recording does (the drone-video CSVs); ``None`` means labelled throughout. Past
+            it, :meth:`is_labelled` is false and the held sample says nothing about the target.
     """
 
     t_us: np.ndarray
@@ -193,6 +196,7 @@ class GroundTruth:
     box: np.ndarray
     visible: np.ndarray
     distance_m: np.ndarray | None = None
+    labelled_until_us: int | None = None
 
     def __post_init__(self):
         t = np.asarray(self.t_us, dtype=np.int64)
@@ -217,11 +221,19 @@ class GroundTruth:
         return int(self.t_us.size)
 
     @classmethod
-    def from_boxes(cls, t_us, box, visible, distance_m=None) -> GroundTruth:
+    def from_boxes(cls, t_us, box, visible, distance_m=None,
+                   labelled_until_us: int | None = None) -> GroundTruth:
         """Builds ground truth from ``(x, y, w, h)`` boxes; centres are the box centres."""
         box = np.asarray(box, dtype=np.float64).reshape(-1, 4)
         center = box[:, :2] + box[:, 2:] / 2
-        return cls(t_us, center, box, visible, distance_m)
+        return cls(t_us, center, box, visible, distance_m, labelled_until_us)
+
+    def is_labelled(self, t_us) -> bool | np.ndarray:
+        """Whether ``t_us`` (scalar or array, µs) lies in the labelled span."""
+        if self.labelled_until_us is None:
+            return True if np.ndim(t_us) == 0 else np.ones(np.shape(t_us), dtype=bool)
+        return np.asarray(t_us) < self.labelled_until_us if np.ndim(t_us) else \
+            bool(t_us < self.labelled_until_us)
 
     def at(self, t_us: int) -> TargetState:
         """The ground truth held at ``t_us`` (latest at or before it, else the first)."""
@@ -240,7 +252,8 @@ class Recording:
         imu: gyroscope/accelerometer readings, or ``None``.
         self_velocity: ``(v_h, v_v)`` in px/s per reading, shape ``(N, 2)``, or ``None``.
         depth: depth maps in m, shape ``(N, H, W)``, aligned to the event sensor, or ``None``.
-        frames: RGB frames, uint8 ``(N, H_f, W_f, 3)``, or ``None``.
+        frames: RGB frames, uint8 ``(N, H_f, W_f, 3)`` — a numpy array or a lazy array-like
+            (an h5py dataset, :class:`~spikefuse.events.video.VideoFrames`) — or ``None``.
         ground_truth: target ground truth, or ``None``.
         intrinsics: event-camera intrinsics, or ``None``.
         provenance: free-form strings: source file, device, generator, seed, licence …

@@ -88,3 +88,10 @@ def test_open_recording_errors(tmp_path):
         open_recording(tmp_path / "x.txt")
     with pytest.raises(ValueError, match="RPG layout"):
         open_recording(tmp_path)
+
+
+def test_ground_truth_labelled_span():
+    gt = GroundTruth.from_boxes([0, 100], np.ones((2, 4)), [True, True], labelled_until_us=200)
+    assert gt.is_labelled(199) and not gt.is_labelled(200)
+    assert gt.is_labelled(np.array([0, 250])).tolist() == [True, False]
+    assert GroundTruth.from_boxes([0], np.ones((1, 4)), [True]).is_labelled(10**9)
