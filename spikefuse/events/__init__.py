@@ -1,5 +1,11 @@
 """Events: the one event dtype, epochs, sample-and-hold series, recordings and their formats."""
 
+from spikefuse.events.emulate import (
+    DvsConfig,
+    DvsEmulator,
+    FrameDifferenceConfig,
+    frame_difference_events,
+)
 from spikefuse.events.epochs import (
     CountFrameBuffer,
     Epoch,
@@ -10,6 +16,7 @@ from spikefuse.events.epochs import (
     slice_time,
 )
 from spikefuse.events.imu import ImuToCamera, self_velocity_from_gyro, self_velocity_series
+from spikefuse.events.labels import DroneVideoInfo, read_drone_index, read_drone_labels
 from spikefuse.events.recording import (
     ArrayEventSource,
     CameraIntrinsics,
@@ -60,4 +67,21 @@ __all__ = [
     "self_velocity_series",
     "slice_time",
     "validate_events",
+    "DvsConfig",
+    "DvsEmulator",
+    "FrameDifferenceConfig",
+    "frame_difference_events",
+    "DroneVideoInfo",
+    "read_drone_index",
+    "read_drone_labels",
+    "video_to_recording",
 ]
+
+
+def __getattr__(name):
+    # video_to_recording pulls in OpenCV; import it only when asked for.
+    if name == "video_to_recording":
+        from spikefuse.events.video import video_to_recording
+
+        return video_to_recording
+    raise AttributeError(f"module 'spikefuse.events' has no attribute {name!r}")
