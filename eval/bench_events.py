@@ -128,7 +128,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--epoch-us", type=int, default=3780, help="epoch τ in µs")
     parser.add_argument("--rates", type=float, nargs="+", default=[1.28e6, 10e6],
                         help="event rates in events/s for (a)")
-    parser.add_argument("--compression", default="blosc-lz4", choices=("blosc-lz4", "gzip", "lzf", "none"),
+    parser.add_argument("--compression", default="blosc-lz4",
+                        choices=("blosc-lz4", "gzip", "lzf", "none"),
                         help="HDF5 compression for (b)")
     parser.add_argument("--read-time-epochs", type=int, default=500,
                         help="epochs read with read_time in (b)")
