@@ -17,6 +17,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="videos only: convert at most this many frames")
     parser.add_argument("--video-mode", choices=("dvs", "diff"), default=None,
                         help="videos only: DVS emulation or frame differencing")
+    parser.add_argument("--frames", choices=("embed", "reference", "drop"), default="embed",
+                        help="RGB frames: copy into the file, reference a source video beside "
+                             "it, or leave out (default: embed)")
+    parser.add_argument("--compression", choices=("blosc-lz4", "gzip", "lzf", "none"),
+                        default="blosc-lz4",
+                        help="HDF5 compression (gzip: readable without hdf5plugin)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -31,7 +37,9 @@ def run(args: argparse.Namespace) -> int:
     if args.video_mode is not None:
         kwargs["mode"] = args.video_mode
     start = time.perf_counter()
-    convert_to_hdf5(args.input, out, overwrite=args.overwrite, **kwargs)
+    compression = None if args.compression == "none" else args.compression
+    convert_to_hdf5(args.input, out, overwrite=args.overwrite, frames=args.frames,
+                    compression=compression, **kwargs)
     elapsed = time.perf_counter() - start
     print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB) in {elapsed:.2f} s")
     return 0
