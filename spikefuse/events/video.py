@@ -411,7 +411,7 @@ def video_to_recording(
     *,
     mode: str = "dvs",
     config: DvsConfig | FrameDifferenceConfig | None = None,
-    labels: str | Path | None = None,
+    labels: str | Path | None = "auto",
     max_frames: int | None = None,
     start_frame: int = 0,
 ) -> Recording:
@@ -431,8 +431,8 @@ def video_to_recording(
             (:class:`~spikefuse.events.emulate.FrameDifferencer`).
         config: the mode's settings (:class:`~spikefuse.events.emulate.DvsConfig` or
             :class:`~spikefuse.events.emulate.FrameDifferenceConfig`); defaults when ``None``.
-        labels: ground truth: ``None`` for none; ``"auto"`` for ``<root>/labels/<stem>.csv``
-            when the video sits in ``<root>/videos/`` (the drone-videos layout; none when there
+        labels: ground truth: ``None`` for none; ``"auto"`` (default) for
+            ``<root>/labels/<stem>.csv`` when the video sits in ``<root>/videos/`` (the drone-videos layout; none when there
             is no such file); or the path of a drone-videos label CSV. Only labelled frames
             within the frames read become ground-truth samples (see
             :func:`~spikefuse.events.labels.read_drone_labels`); when none falls in range the

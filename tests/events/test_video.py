@@ -133,13 +133,16 @@ def test_video_to_recording_on_synthetic_video(square_video):
     assert "0.15" in rec.provenance["thresholds"]
     rec.close()
 
-    diff = video_to_recording(square_video, mode="diff", max_frames=5, start_frame=2)
+    diff = video_to_recording(square_video, mode="diff", max_frames=5, start_frame=2,
+                              labels=None)
     direct = emulate_events(
         zip(np.round(np.arange(2, 7) * 1e6 / FPS).astype(np.int64), frames[2:7], strict=True),
         FrameDifferencer(FrameDifferenceConfig(), (W, H)),
     )
     np.testing.assert_array_equal(diff.events.read_all(), direct)
-    assert len(diff.frames) == 5 and diff.ground_truth is None
+    assert len(diff.frames) == 5 and diff.ground_truth is None  # labels=None: none asked for
+    auto = video_to_recording(square_video, mode="diff", max_frames=5, start_frame=2)
+    assert auto.ground_truth is not None  # the default finds labels/<stem>.csv
     assert diff.frames.t_us[0] == round(2 * 1e6 / FPS)
     assert set(np.unique(diff.events.read_all()["t"])) == set(diff.frames.t_us[1:])
     assert diff.provenance["mode"] == "diff" and diff.provenance["start_frame"] == "2"
