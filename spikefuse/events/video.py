@@ -432,11 +432,11 @@ def video_to_recording(
         config: the mode's settings (:class:`~spikefuse.events.emulate.DvsConfig` or
             :class:`~spikefuse.events.emulate.FrameDifferenceConfig`); defaults when ``None``.
         labels: ground truth: ``None`` for none; ``"auto"`` (default) for
-            ``<root>/labels/<stem>.csv`` when the video sits in ``<root>/videos/`` (the drone-videos layout; none when there
-            is no such file); or the path of a drone-videos label CSV. Only labelled frames
-            within the frames read become ground-truth samples (see
-            :func:`~spikefuse.events.labels.read_drone_labels`); when none falls in range the
-            recording has no ground truth.
+            ``<root>/labels/<stem>.csv`` when the video sits in ``<root>/videos/`` (the
+            drone-videos layout; none when there is no such file); or the path of a
+            drone-videos label CSV. Only labelled frames within the frames read become
+            ground-truth samples (see :func:`~spikefuse.events.labels.read_drone_labels`);
+            when none falls in range the recording has no ground truth.
         max_frames: read at most this many frames.
         start_frame: first video frame to read (0-based).
 
