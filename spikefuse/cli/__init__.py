@@ -15,7 +15,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("inspect", "spikefuse.cli.inspect_cmd", "show duration, events, rate, sensor size, streams"),
     ("convert", "spikefuse.cli.convert_cmd", "convert any supported input to the HDF5 format"),
     ("filter", "spikefuse.cli.filter_cmd", "run the ego-motion filter, write per-epoch outputs"),
-    ("simulate", "spikefuse.cli.simulate_cmd", "simulate a predator–prey run into an HDF5 recording"),
+    ("simulate", "spikefuse.cli.simulate_cmd", "simulate a predator–prey run to an HDF5 recording"),
     ("dataset", "spikefuse.cli.dataset_cmd", "simulate many runs with frame labels for training"),
     ("demo", "spikefuse.cli.demo_cmd", "the built-in end-to-end demo"),
 )

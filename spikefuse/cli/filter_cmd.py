@@ -1,0 +1,183 @@
+"""``spikefuse filter INPUT``: run the ego-motion filter, write per-epoch outputs.
+
+Reads any input :func:`~spikefuse.events.open_recording` supports, runs
+:class:`~spikefuse.snn.streaming.StreamingFilter` epoch by epoch (self-velocity from the
+recording's ``self_velocity``, else its IMU with intrinsics, else zero; depth when present) and
+writes a CSV with one row per epoch — ``t_end_us, x, y, found, n_s3, v_h, v_v`` (µs, px, 0/1,
+spike count, px/s) — and, with ``--video``, an mp4 of the layers (paper Figs 3 and 9). Existing
+outputs are refused unless ``--overwrite``; outputs are written to a temporary file and renamed
+when complete.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+HELP = "run the ego-motion filter, write per-epoch outputs (CSV, optional layer video)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("input", help="recording: .h5, .aedat4, .npy/.npz, RPG folder or video")
+    parser.add_argument("--out", default=None,
+                        help="output CSV (default: <input name>.filter.csv in the current folder)")
+    parser.add_argument("--video", default=None, help="also write the layers as an .mp4 video")
+    parser.add_argument("--config", default=None,
+                        help="JSON file of FilterConfig fields (e.g. calibrated tables); the "
+                             "options below override it")
+    parser.add_argument("--epoch-ms", type=float, default=None, help="epoch in ms (3.78)")
+    parser.add_argument("--span", type=int, default=None, help="span neurons per DVS neuron (10)")
+    parser.add_argument("--threshold", type=float, default=None, help="layer-2 threshold θ (0)")
+    parser.add_argument("--hist-bin", type=int, default=None, help="histogram bin in px (1)")
+    parser.add_argument("--min-activity", type=int, default=None,
+                        help="layer-3 spikes needed for 'found' (1)")
+    parser.add_argument("--polarity", choices=("both", "on", "off"), default=None,
+                        help="events layer 1 counts (both)")
+    parser.add_argument("--no-binarize", action="store_true",
+                        help="count every event, not only the first per pixel and epoch")
+    parser.add_argument("--path", choices=("auto", "sparse", "bitset", "dense"), default="auto",
+                        help="evaluation path of the streaming filter (all give equal outputs)")
+    parser.add_argument("--sensor-size", type=int, nargs=2, metavar=("W", "H"), default=None,
+                        help=".npy/.npz inputs: sensor size (default: from the file or the events)")
+    parser.add_argument("--max-epochs", type=int, default=None, help="stop after this many")
+    parser.add_argument("--video-fps", type=float, default=30.0, help="video frame rate (30)")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+
+
+def _check_output(path: Path, overwrite: bool, suffixes: tuple[str, ...]) -> Path:
+    if path.suffix.lower() not in suffixes:
+        raise ValueError(f"{path}: expected a file ending in {' or '.join(suffixes)}")
+    if path.exists() and not overwrite:
+        raise ValueError(f"{path} exists; pass --overwrite to replace it")
+    if not path.parent.is_dir():
+        raise ValueError(f"{path}: the folder {path.parent} does not exist")
+    return path
+
+
+def _temp_beside(path: Path) -> Path:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.tmp-", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    return Path(tmp)
+
+
+def build_config(args: argparse.Namespace, sensor_size: tuple[int, int]):
+    """The :class:`~spikefuse.snn.config.FilterConfig` from ``--config`` and the options."""
+    from spikefuse.snn.config import FilterConfig
+
+    fields: dict = {}
+    if args.config is not None:
+        try:
+            fields = json.loads(Path(args.config).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f"cannot read --config {args.config}: {exc}") from None
+        if not isinstance(fields, dict):
+            raise ValueError(f"--config {args.config} must hold a JSON object of FilterConfig "
+                             "fields")
+    w, h = sensor_size
+    if fields.get("width", w) != w or fields.get("height", h) != h:
+        raise ValueError(f"--config is for a {fields.get('width')}×{fields.get('height')} "
+                         f"sensor; the input is {w}×{h}")
+    fields.update(width=w, height=h)
+    if args.epoch_ms is not None:
+        epoch_us = round(args.epoch_ms * 1000)
+        if epoch_us < 1 or abs(epoch_us - args.epoch_ms * 1000) > 1e-6 * max(1, epoch_us):
+            raise ValueError(f"--epoch-ms must be a positive whole number of µs; got "
+                             f"{args.epoch_ms}")
+        fields["epoch_us"] = epoch_us
+    for opt, name in (("span", "span"), ("threshold", "threshold"), ("hist_bin", "hist_bin"),
+                      ("min_activity", "min_activity"), ("polarity", "polarity")):
+        value = getattr(args, opt)
+        if value is not None:
+            fields[name] = value
+    if args.span is not None and (args.config is None or "velocity_table" not in fields):
+        fields["velocity_table"] = None  # the default table follows the span
+    if args.no_binarize:
+        fields["binarize"] = False
+    return FilterConfig.from_dict(fields)
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from spikefuse.events import EVENT_DTYPE, open_recording
+    from spikefuse.snn.streaming import StreamingFilter, epoch_inputs, velocity_source
+
+    src = Path(args.input)
+    out_path = Path(args.out) if args.out else Path.cwd() / f"{src.stem}.filter.csv"
+    _check_output(out_path, args.overwrite, (".csv",))
+    video_path = None
+    if args.video is not None:
+        video_path = _check_output(Path(args.video), args.overwrite, (".mp4",))
+        if video_path.resolve() == out_path.resolve():
+            raise ValueError("--out and --video must be different files")
+    if args.max_epochs is not None and args.max_epochs < 1:
+        raise ValueError("--max-epochs must be ≥ 1")
+    if not args.video_fps > 0:
+        raise ValueError("--video-fps must be > 0")
+
+    kwargs = {} if args.sensor_size is None else {"sensor_size": tuple(args.sensor_size)}
+    with open_recording(src, **kwargs) as rec:
+        cfg = build_config(args, rec.sensor_size)
+        filt = StreamingFilter(cfg, path=args.path, return_maps=video_path is not None)
+        # compile the kernels before timing (numba caches them on disk after the first run)
+        filt.process_epoch(np.zeros(1, dtype=EVENT_DTYPE))
+        _, v_source = velocity_source(rec)
+        tmp_csv = _temp_beside(out_path)
+        tmp_video = _temp_beside(video_path) if video_path is not None else None
+        writer = None
+        n = n_found = 0
+        busy = 0.0
+        start = time.perf_counter()
+        try:
+            if tmp_video is not None:
+                import cv2
+
+                from spikefuse.snn.viz import layers_panel
+
+                probe = layers_panel(np.zeros(0, dtype=EVENT_DTYPE), filt.end_epoch(), cfg)
+                writer = cv2.VideoWriter(str(tmp_video), cv2.VideoWriter_fourcc(*"mp4v"),
+                                         float(args.video_fps), (probe.shape[1], probe.shape[0]))
+                if not writer.isOpened():
+                    raise ValueError(f"OpenCV cannot write the mp4 video {video_path}")
+            with tmp_csv.open("w", newline="") as fh:
+                table = csv.writer(fh)
+                table.writerow(["t_end_us", "x", "y", "found", "n_s3", "v_h", "v_v"])
+                for ep, v_h, v_v, depth in epoch_inputs(rec, cfg.epoch_us):
+                    t0 = time.perf_counter()
+                    filt.push(ep.events)
+                    res = filt.end_epoch(v_h, v_v, depth)
+                    busy += time.perf_counter() - t0
+                    n += 1
+                    n_found += bool(res.found)
+                    table.writerow([ep.t_end_us, repr(float(res.position[0])),
+                                    repr(float(res.position[1])), int(bool(res.found)),
+                                    int(res.row_hist.sum()), repr(v_h), repr(v_v)])
+                    if writer is not None:
+                        frame = layers_panel(ep.events, res, cfg, ep.t_end_us)
+                        writer.write(frame[:, :, ::-1].copy())
+                    if args.max_epochs is not None and n >= args.max_epochs:
+                        break
+            if writer is not None:
+                writer.release()
+                writer = None
+                os.replace(tmp_video, video_path)
+            os.replace(tmp_csv, out_path)
+        finally:
+            if writer is not None:
+                writer.release()
+            for tmp in (tmp_csv, tmp_video):
+                if tmp is not None and tmp.exists():
+                    tmp.unlink()
+        wall = time.perf_counter() - start
+    rate = n / busy if busy > 0 else float("nan")
+    frac = n_found / n if n else float("nan")
+    print(f"{src.name}: {n} epochs of {cfg.epoch_us} µs, found in {frac:.1%}, "
+          f"self-velocity from {v_source}")
+    print(f"filter: {rate:,.0f} outputs/s (filter only), {wall:.2f} s in all")
+    print(f"wrote {out_path}" + (f" and {video_path}" if video_path is not None else ""))
+    return 0
