@@ -101,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
     with open_recording(h5) as rec:
         for name, cfg, use_velocity in variants:
             filt = StreamingFilter(cfg)
+            filt.warm_up()
             t_end, positions, found = [], [], []
             busy = 0.0
             for ep, v_h, v_v, depth in epoch_inputs(rec, cfg.epoch_us):

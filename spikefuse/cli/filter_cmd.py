@@ -124,8 +124,7 @@ def run(args: argparse.Namespace) -> int:
     with open_recording(src, **kwargs) as rec:
         cfg = build_config(args, rec.sensor_size)
         filt = StreamingFilter(cfg, path=args.path, return_maps=video_path is not None)
-        # compile the kernels before timing (numba caches them on disk after the first run)
-        filt.process_epoch(np.zeros(1, dtype=EVENT_DTYPE))
+        filt.warm_up()  # compile the kernels before timing (numba caches them on disk)
         _, v_source = velocity_source(rec)
         tmp_csv = _temp_beside(out_path)
         tmp_video = _temp_beside(video_path) if video_path is not None else None

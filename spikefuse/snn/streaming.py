@@ -406,6 +406,24 @@ class StreamingFilter:
         if self._max_scatter == 0:
             self._st[kernels.ST_DENSE] = 1
 
+    def warm_up(self) -> None:
+        """Compiles (or loads from numba's cache) every kernel this filter may use, so the first
+        real epochs are not slowed by JIT compilation; call it before timing. Runs two synthetic
+        epochs (one within the sparse budget, one beyond it), with and without depth, then
+        :meth:`reset`; the filter's outputs are unaffected."""
+        from spikefuse.events.types import make_events
+
+        cfg = self.cfg
+        rng = np.random.default_rng(0)
+        n_big = int(min(max(self._max_scatter, 0) + 1, 4 * cfg.height * cfg.width))
+        for n in sorted({1, n_big}):
+            events = make_events(np.zeros(n, np.int64), rng.integers(0, cfg.width, n),
+                                 rng.integers(0, cfg.height, n), rng.integers(0, 2, n))
+            for depth in (None, np.ones((cfg.height, cfg.width), dtype=np.float64)):
+                self.reset()
+                self.process_epoch(events, 1.0, 1.0, depth)
+        self.reset()
+
     def _plan(self, n_events: int) -> None:
         """At an epoch's start, skips the sparse path when the epoch's size is known to exceed
         its budget (no scattering that would be thrown away at the switch)."""

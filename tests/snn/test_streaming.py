@@ -330,3 +330,20 @@ def test_run_resets_pending_events(rng):
     f = StreamingFilter(cfg)
     f.push(make_events(np.zeros(50, int), np.arange(50) % 30, np.arange(50) % 20))
     compare_runs(list(f.run(rec)), reference_run(rec, ev, cfg, lambda t: (0.0, 0.0), None))
+
+
+def test_warm_up_leaves_outputs_unchanged():
+    import numpy as np
+
+    from spikefuse.events import make_events
+    from spikefuse.snn import FilterConfig, StreamingFilter, algorithm1, counts_from_events
+
+    cfg = FilterConfig(height=9, width=13, span=3)
+    rng = np.random.default_rng(3)
+    ev = make_events(np.zeros(40, np.int64), rng.integers(0, 13, 40), rng.integers(0, 9, 40))
+    filt = StreamingFilter(cfg, return_maps=True)
+    filt.push(ev[:5])  # pending events are dropped by the warm-up
+    filt.warm_up()
+    out = filt.process_epoch(ev, 300.0, 0.0)
+    ref = algorithm1(counts_from_events(ev, cfg), 300.0, 0.0, None, cfg)
+    assert np.array_equal(out.s3, ref.s3) and np.array_equal(out.position, ref.position)
