@@ -97,6 +97,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also write each sequence's full HDF5 recording")
     parser.add_argument("--overwrite", action="store_true",
                         help="write into a folder that already holds a dataset")
+    parser.add_argument("--start-spread", type=float, default=15.0, metavar="DEG",
+                        help="seeded spread of the prey's start bearing (±DEG) and elevation "
+                             "(±DEG/2), for variety (default 15; 0 = straight ahead)")
     add_sim_arguments(parser)
 
 
@@ -135,8 +138,8 @@ def run(args: argparse.Namespace) -> int:
         extra["events"] = False
         extra["depth"] = {"fps": 0.0}
     # validate every combination before writing anything
-    configs = [config_from_args(args, world=w, seed=s, trajectory={"kind": tr}, **extra)
-               for w, tr, s in jobs]
+    configs = [config_from_args(args, world=w, seed=s, trajectory={
+        "kind": tr, "start_spread_deg": args.start_spread}, **extra) for w, tr, s in jobs]
     for sub in ("videos", "labels") + (("recordings",) if args.recordings else ()):
         (out / sub).mkdir(parents=True, exist_ok=True)
     rows = []

@@ -201,10 +201,11 @@ def run(args: argparse.Namespace) -> int:
     with rec:
         n_events = rec.num_events
         n_frames = 0 if rec.frames is None else len(rec.frames)
-    per_s = elapsed / cfg.seconds
+    setup = stats.get("setup_s", 0.0)
+    per_s = (elapsed - setup) / cfg.seconds
     print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB): {n_events} events, {n_frames} "
           f"frames, {stats.get('renders', 0)} renders, {cfg.seconds:g} s simulated in "
-          f"{elapsed:.1f} s ({per_s:.2f} s per simulated s)")
+          f"{elapsed:.1f} s ({setup:.1f} s world set-up, then {per_s:.2f} s per simulated s)")
     if written_video is not None:
         print(f"wrote {written_video}")
     print(f"settings: world={cfg.world} trajectory={cfg.trajectory.kind} "
