@@ -42,7 +42,7 @@ def bench_config(world: str, width: int, height: int, seconds: float, seed: int 
     )
 
 
-def run_once(cfg: SimConfig, folder: Path, compression: str | None = "gzip") -> dict:
+def run_once(cfg: SimConfig, folder: Path, compression: str | None = "blosc-lz4") -> dict:
     """One timed run streamed into ``folder``; returns the simulator's stats."""
     stats: dict = {}
     t0 = time.perf_counter()
@@ -61,7 +61,8 @@ def main(argv=None) -> int:
     p.add_argument("--worlds", nargs="+", default=["sparse-forest", "dense-forest"])
     p.add_argument("--sizes", nargs="+", default=["320x240", "640x480"])
     p.add_argument("--no-profile", action="store_true", help="skip the cProfile run")
-    p.add_argument("--compression", default="gzip", choices=("gzip", "lzf", "none"),
+    p.add_argument("--compression", default="blosc-lz4",
+                   choices=("blosc-lz4", "gzip", "lzf", "none"),
                    help="HDF5 compression of the written recording")
     args = p.parse_args(argv)
     sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes]

@@ -65,8 +65,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-video", action="store_true", help="do not write the mp4")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace existing outputs")
-    parser.add_argument("--compression", choices=("gzip", "lzf", "none"), default="gzip",
-                        help="HDF5 compression (lzf writes about twice as fast, larger files)")
+    parser.add_argument("--compression", choices=("blosc-lz4", "gzip", "lzf", "none"),
+                        default="blosc-lz4",
+                        help="HDF5 compression (blosc-lz4: fastest; gzip: readable without "
+                             "hdf5plugin)")
     add_sim_arguments(parser)
 
 

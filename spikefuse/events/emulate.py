@@ -579,7 +579,25 @@ class DvsEmulator:
             first_frame: grey ``(H, W)`` or RGB ``(H, W, 3)`` (see :func:`to_gray`).
             t_us: its time (µs).
         """
-        self._log = self.log_frame(first_frame)
+        self.reset_log(self.log_frame(first_frame), t_us)
+
+    def log_linear(self, intensity: np.ndarray) -> np.ndarray:
+        """The log intensity ``log(I + log_eps)`` of a linear intensity image ``I`` in
+        ``[0, 1]`` (float, ``(H, W)``, e.g. a renderer's output), float64 ``(H, W)``, a new
+        array: what :meth:`log_frame` gives for the same image up to rounding, without the
+        grey-level round trip and checks (the simulator's hot path; the caller guarantees
+        finite, non-negative values)."""
+        arr = np.asarray(intensity)
+        if arr.shape != (self.sensor_size[1], self.sensor_size[0]):
+            raise ValueError(f"intensity is {arr.shape}; the sensor is "
+                             f"{(self.sensor_size[1], self.sensor_size[0])}")
+        out = np.add(arr, float(self.config.log_eps), dtype=np.float64)
+        return np.log(out, out=out)
+
+    def reset_log(self, log: np.ndarray, t_us: int) -> None:
+        """:meth:`reset` with the first frame's log intensity already computed (float64
+        ``(H, W)``, see :meth:`log_frame` / :meth:`log_linear`; kept, not copied)."""
+        self._log = log
         self.reference = self._log.copy()
         self._release = np.full(self._log.shape, _NEVER, dtype=np.int64)
         self._noise_rng = np.random.default_rng(self._noise_seed)
@@ -602,12 +620,20 @@ class DvsEmulator:
         Raises:
             ValueError: for a frame of the wrong size or a time before the previous frame's.
         """
-        t_us = int(t_us)
         if self._log is None:
             self.reset(frame, t_us)
             return empty_events()
+        return self.step_log(self.log_frame(frame), t_us)
+
+    def step_log(self, new_log: np.ndarray, t_us: int) -> np.ndarray:
+        """:meth:`step` with the new frame's log intensity already computed (float64
+        ``(H, W)``, see :meth:`log_frame` / :meth:`log_linear`; kept, not copied). The first
+        call without a reset resets and returns no events."""
+        t_us = int(t_us)
+        if self._log is None:
+            self.reset_log(new_log, t_us)
+            return empty_events()
         _check_time(self.t_us, t_us)
-        new_log = self.log_frame(frame)
         t, pix, p = _dvs_kernel(
             self._log.reshape(-1), new_log.reshape(-1), self.t_us, t_us,
             self.reference.reshape(-1), self._release.reshape(-1),

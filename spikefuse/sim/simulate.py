@@ -718,7 +718,7 @@ def simulate(
     on_frame: Callable[[int, np.ndarray], None] | None = None,
     diagnostics: list | None = None,
     stats: dict | None = None,
-    compression: str | None = "gzip",
+    compression: str | None = "blosc-lz4",
 ) -> Recording:
     """Runs one simulation.
 
@@ -738,8 +738,10 @@ def simulate(
         stats: when a dict, timing and counts are stored in it (``renders``, ``events``,
             ``wall_s``, ``setup_s`` (world build and renderer set-up, included in ``wall_s``),
             ``render_s``, ``dvs_s``, ``gt_s``, ``write_s``).
-        compression: the HDF5 writer's compression (``"gzip"``, ``"lzf"`` — about twice as
-            fast to write — or ``None``).
+        compression: the HDF5 writer's compression: ``"blosc-lz4"`` (default, the writer's
+            default: several times faster to write than gzip, which at 640×480 took about a
+            quarter of the run), ``"gzip"`` (files readable without ``hdf5plugin``),
+            ``"lzf"`` or ``None``.
 
     Returns:
         The :class:`~spikefuse.events.recording.Recording` (file-backed and lazy when
@@ -976,7 +978,7 @@ def simulate(
             z_min = float(buf.depth.min())  # inf when all sky
         if dvs is not None:
             t0 = time.perf_counter()
-            dvs.reset(buf.intensity, 0)
+            dvs.reset_log(dvs.log_linear(buf.intensity), 0)
             timers["dvs_s"] += time.perf_counter() - t0
         outputs_at(0, state, prey, 0 if need_rgb else None, 0 if need_depth else None)
         if need_rgb:
@@ -1042,7 +1044,7 @@ def simulate(
                 z_min = float(buf.depth.min())
                 if dvs is not None:
                     t0 = time.perf_counter()
-                    ev = dvs.step(buf.intensity, t_next)
+                    ev = dvs.step_log(dvs.log_linear(buf.intensity), t_next)
                     timers["dvs_s"] += time.perf_counter() - t0
                     emit_events(ev)
                     if diagnostics is not None:

@@ -368,3 +368,21 @@ def test_frame_difference_micro_case():
         FrameDifferenceConfig(threshold=-1.0)
     with pytest.raises(ValueError, match="shape"):
         frame_difference_events(prev, new[:2], 0, 15.0)
+
+
+def test_log_fast_path_matches_step(rng):
+    """``step_log(log_linear(I))`` (the simulator's hot path) is ``step(I)`` up to the
+    rounding of the grey-level round trip: same log intensity within 1e-12, and the same
+    events when both are fed the same log frames."""
+    frames = [rng.uniform(0.0, 1.0, (10, 12)).astype(np.float32) for _ in range(4)]
+    times = [0, 10_000, 25_000, 50_000]
+    cfg = DvsConfig(seed=3, noise_rate_hz=20.0)
+    em = DvsEmulator(cfg, (12, 10))
+    for f in frames:
+        np.testing.assert_allclose(em.log_linear(f), em.log_frame(f), rtol=0, atol=1e-12)
+    a = emulate_events(zip(times, frames, strict=True), DvsEmulator(cfg, (12, 10)))
+    fast = DvsEmulator(cfg, (12, 10))
+    parts = [fast.step_log(fast.log_frame(f), t) for t, f in zip(times, frames, strict=True)]
+    np.testing.assert_array_equal(np.concatenate(parts), a)
+    with pytest.raises(ValueError, match="sensor"):
+        fast.log_linear(np.zeros((3, 3)))

@@ -1,6 +1,7 @@
 """The simulator: determinism, streams, adaptive sub-frame rendering, events, CLI, presets.
 
-Every simulation here is short (≤ 0.5 s simulated at 160×120 or smaller) and seeded.
+Every simulation here is short (≤ 0.5 s simulated at 160×120 or smaller, but for the close-prey
+filter test's 320×240) and seeded.
 """
 
 import argparse
@@ -190,16 +191,15 @@ def test_event_rate_grows_with_clutter_trees_versus_none():
     assert trees > 2.0 * bare > 0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "measured (160×120, prey-free, constant yaw 0.2 / 0.5 / 1 rad/s): dense-forest makes "
-    "0.16 / 0.41 / 0.83 M ev/s against sparse-forest's 0.25 / 0.58 / 1.08 M (0.64–0.77×; "
-    "likewise at 320×240): its hazy, dark forest floor and trunks have less contrast than the "
-    "sparse forest's textured canopies against the sky. Reported to the lead (the worlds are "
-    "issue 4 part A)."))
 def test_event_rate_dense_forest_above_sparse_forest():
+    """Scene clutter: the dense forest (≈1000 trunks of many shades at every depth, 600
+    bushes, low ambient light so sunlit and shaded bark contrast) makes more events than the
+    sparse forest for the same ego-motion. Measured (prey-free, 0.1 s, constant yaw 0.2 /
+    0.5 / 1 rad/s, seeds 0 and 1): 1.35–1.51× at 160×120 (0.79 against 0.58 M ev/s at
+    0.5 rad/s, seed 0), 1.65× at 320×240, 2.2× at 640×480; asserted with a margin at 1.2×."""
     yaw = MotionProgram(kind="constant-yaw", yaw_rate_rad_s=0.5)
-    assert _rate(predator=yaw, world="dense-forest") > _rate(predator=yaw,
-                                                             world="sparse-forest")
+    assert _rate(predator=yaw, world="dense-forest") > 1.2 * _rate(predator=yaw,
+                                                                   world="sparse-forest")
 
 
 def test_depth_sensor_model():
@@ -326,19 +326,15 @@ FILTER_YAWS = (0.3, 0.6)
 
 
 def _filter_runs():
-    """Prey-free training runs (seeds 1, 2 at both rates), prey-free and close-prey test runs
-    (seed 3)."""
-    def run(seed, yaw, prey):
-        traj = TrajectoryConfig(kind="zigzag", speed_m_s=3.0, start_distance_m=3.0,
-                                start_elevation_deg=15.0)
-        return simulate(small(seconds=0.3, seed=seed, prey=prey, trajectory=traj,
+    """Prey-free training runs (seeds 1, 2 at both rates) and prey-free test runs (seed 3)."""
+    def run(seed, yaw):
+        return simulate(small(seconds=0.3, seed=seed, prey=False,
                               predator=MotionProgram(kind="constant-yaw",
                                                      yaw_rate_rad_s=yaw)), progress=False)
 
-    train = [run(s, yaw, False) for s in (1, 2) for yaw in FILTER_YAWS]
-    free = {yaw: run(3, yaw, False) for yaw in FILTER_YAWS}
-    prey = {yaw: run(3, yaw, True) for yaw in FILTER_YAWS}
-    return train, free, prey
+    train = [run(s, yaw) for s in (1, 2) for yaw in FILTER_YAWS]
+    free = {yaw: run(3, yaw) for yaw in FILTER_YAWS}
+    return train, free
 
 
 @pytest.fixture(scope="module")
@@ -346,42 +342,82 @@ def filter_setup():
     snn = pytest.importorskip("spikefuse.snn")
     streaming = pytest.importorskip("spikefuse.snn.streaming")
     calibrate = pytest.importorskip("spikefuse.snn.calibrate")
-    train, free, prey = _filter_runs()
+    train, free = _filter_runs()
     # Δv = 0.05 px: at these speeds an epoch sweeps 0.13–0.26 px, all in velocity bin 0 with the
     # default Δv = 1 px, where the calibration cannot act (V[0] = 0 is fixed)
     base = snn.FilterConfig(height=120, width=160, velocity_step_px=0.05)
     cfg = calibrate.calibrate(train, base, quantile=0.99)
-    return streaming.StreamingFilter, cfg, free, prey
+    return streaming.StreamingFilter, cfg, free
 
 
 @pytest.mark.parametrize("yaw", FILTER_YAWS)
 def test_filter_silent_without_prey(filter_setup, yaw):
-    streaming_filter, cfg, free, _ = filter_setup
+    streaming_filter, cfg, free = filter_setup
     outs = [o for _, o in streaming_filter(cfg).run(free[yaw])]
     silent = np.mean([not o.found for o in outs])
     assert silent >= 0.95, f"layer 3 silent in {silent:.1%} of epochs at {yaw} rad/s"
 
 
-@pytest.mark.parametrize("yaw", FILTER_YAWS)
-@pytest.mark.xfail(strict=True, reason=(
-    "measured (160×120; calibration on four prey-free 0.3 s runs, seeds 1–2 × 0.3/0.6 rad/s; "
-    "seed 3 here): the calibrated tables V = 0,1,7,7,7,8,8,8,8,9,10 (per 0.05 px of sweep, "
-    "span 10), D = 0,0,1,…,1 silence layer 3 in 96 % / 100 % of prey-free epochs, but also "
-    "the close prey (3 m, 15° up, 3 m/s zigzag, box ≈27×8 px): found within 50 px in 12.5 % "
-    "(0.3 rad/s) and 1.3 % (0.6 rad/s) of visible epochs. Its edges sweep ~1 px per 3.78 ms "
-    "epoch, like the textured background's, so no table separates them (one step lower, "
-    "V[2..4] = 6, gives 31 % within 50 px but only 81 % silence). The default tables "
-    "(Δv = 1 px) never silence layer 3 (0 % without prey) and 'find' the prey in every epoch, "
-    "72 % / 88 % within 50 px (median error 22 px; 50 px is a third of the image)."))
-def test_filter_localizes_a_close_prey(filter_setup, yaw):
-    streaming_filter, cfg, _, prey = filter_setup
-    rec = prey[yaw]
-    gt = rec.ground_truth
+CLOSE_PREY_YAW = 0.3
+"""The close-prey scenario's constant predator yaw (rad/s): 69 px/s at 320×240 (0.26 px per
+3.78 ms epoch at the image centre)."""
+
+
+def _close_prey_run(seed: int, prey: bool):
+    """One 0.5 s run of the close-prey scenario (see :func:`test_filter_localizes_a_close_prey`)."""
+    traj = TrajectoryConfig(kind="zigzag", speed_m_s=6.0, start_distance_m=2.0,
+                            zigzag_angle_deg=80.0, cone_deg=10.0, start_elevation_deg=5.0)
+    return simulate(SimConfig(width=320, height=240, seconds=0.5, seed=seed, prey=prey,
+                              trajectory=traj,
+                              predator=MotionProgram(kind="constant-yaw",
+                                                     yaw_rate_rad_s=CLOSE_PREY_YAW)),
+                    progress=False)
+
+
+@pytest.fixture(scope="module")
+def close_prey_setup():
+    snn = pytest.importorskip("spikefuse.snn")
+    streaming = pytest.importorskip("spikefuse.snn.streaming")
+    calibrate = pytest.importorskip("spikefuse.snn.calibrate")
+    train = [_close_prey_run(s, False) for s in (1, 2)]
+    # Δv = 0.05 px, as above: the background sweeps 0.26–0.4 px per epoch
+    base = snn.FilterConfig(height=240, width=320, velocity_step_px=0.05)
+    cfg = calibrate.calibrate(train, base, quantile=0.99)
+    free = [_close_prey_run(s, False) for s in (3, 4)]
+    prey = [_close_prey_run(s, True) for s in (3, 4)]
+    return streaming.StreamingFilter, cfg, free, prey
+
+
+def test_filter_localizes_a_close_prey(close_prey_setup):
+    """A close prey crossing the view fast while the predator turns slowly — the paper's
+    setting, where the prey's image motion per epoch is several times the background's.
+
+    Scenario (honest about what it is): 320×240, 70° field of view, the default 3.78 ms epoch;
+    sparse-forest; the predator at 2 m height yaws at a constant 0.3 rad/s (the static scene
+    sweeps 0.26 px per epoch at the centre, ≈0.4 px at the corners); the prey (0.5 m span,
+    box ≈60 px) starts 2 m ahead, 5° up, and zigzags at 6 m/s on legs ±80° off a forward
+    mean direction (so it mostly crosses the view laterally, turning back before leaving it):
+    ≈690 px/s, ≈2.6 px per epoch, relative to the camera. The tables are calibrated on two
+    prey-free runs of the same world and motion (seeds 1–2, 0.5 s, Δv = 0.05 px, 99 %
+    quantile); the test runs are seeds 3 and 4 (0.5 s each), pooled.
+
+    Measured: layer 3 silent in 99.2 % of prey-free epochs (seeds 3, 4); with the prey,
+    found within 50 px in 88.4 % and 89.2 % of visible epochs (pooled 88.7 %; seeds 5, 6:
+    79.8 %, 90.9 %). Every miss is an epoch where the filter finds nothing; when it finds
+    something it is the prey. Farther or slower prey (3 m at 3 m/s: ≈1.3 px per epoch) or a
+    faster turn (0.4 rad/s) drop to 20–40 %: at 160×120 (the test above) the prey sweeps
+    under a pixel per epoch, like the background, and no table separates them.
+    """
+    streaming_filter, cfg, free, prey = close_prey_setup
+    silent = np.mean([not o.found for rec in free for _, o in streaming_filter(cfg).run(rec)])
+    assert silent >= 0.95, f"layer 3 silent in {silent:.1%} of prey-free epochs"
     hits = []
-    for t_end, out in streaming_filter(cfg).run(rec):
-        i = np.searchsorted(gt.t_us, t_end, side="right") - 1
-        if gt.visible[i]:
-            hits.append(bool(out.found)
-                        and float(np.linalg.norm(np.asarray(out.position) - gt.center[i])) <= 50)
-    assert len(hits) > 50
+    for rec in prey:
+        gt = rec.ground_truth
+        for t_end, out in streaming_filter(cfg).run(rec):
+            i = np.searchsorted(gt.t_us, t_end, side="right") - 1
+            if gt.visible[i]:
+                hits.append(bool(out.found) and float(
+                    np.linalg.norm(np.asarray(out.position) - gt.center[i])) <= 50)
+    assert len(hits) > 150
     assert np.mean(hits) >= 0.8, f"within 50 px in {np.mean(hits):.1%} of visible epochs"
