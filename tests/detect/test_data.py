@@ -1,0 +1,214 @@
+"""The detector data: boxes from the CSVs, negatives, splits by video, augmentation."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+import pytest
+import torch
+
+from spikefuse.detect.data import (
+    DISTANCE_BINS,
+    ChunkShuffleSampler,
+    DroneFrameDataset,
+    DroneVideoDataModule,
+    list_videos,
+    resolve_data_root,
+    split_videos,
+)
+from spikefuse.events.labels import drone_video_paths, read_drone_label_table
+from tests.detect import TINY_LABELLED, TINY_SIZE, make_tiny_layout, tiny_box
+
+
+@pytest.fixture
+def tiny_root(tmp_path):
+    return make_tiny_layout(tmp_path / "tiny")
+
+
+def _region_contrast(img: torch.Tensor, box) -> float:
+    """Mean grey level inside a box minus the image's median grey level."""
+    x0, y0, x1, y1 = (int(round(float(v))) for v in box)
+    g = img.mean(0)
+    return float(g[y0:y1, x0:x1].mean() - g.median())
+
+
+def test_boxes_match_csv_and_drawn_box(tiny_root):
+    ds = DroneFrameDataset(list_videos(tiny_root, ["drone"]))
+    assert len(ds) == 2 * TINY_LABELLED  # frame 3 of video 1 is absent (no box) but kept
+    seen = 0
+    for i in range(len(ds)):
+        img, t = ds[i]
+        v, f = int(t["video"]), int(t["frame"])
+        assert img.shape == (3, TINY_SIZE[1], TINY_SIZE[0]) and img.dtype == torch.float32
+        assert 0 <= f < TINY_LABELLED
+        name = ds.videos[v].info.video
+        vid = 0 if name == "V_DRONE_001" else 1
+        if vid == 0 and f == 3:
+            assert t["boxes"].shape == (0, 4)
+            continue
+        x, y, w, h = tiny_box(vid, f)
+        torch.testing.assert_close(t["boxes"], torch.tensor([[x, y, x + w, y + h]],
+                                                            dtype=torch.float32))
+        assert t["labels"].tolist() == [1]
+        # the labelled region is the bright box; the same box shifted by its width is not
+        assert _region_contrast(img, t["boxes"][0]) > 0.5
+        shifted = t["boxes"][0] + torch.tensor([0.0, h, 0.0, h]) * 2
+        assert _region_contrast(img, shifted) < 0.2
+        seen += 1
+    assert seen == 2 * TINY_LABELLED - 1
+
+
+def test_resize_scales_boxes(tiny_root):
+    ds = DroneFrameDataset(list_videos(tiny_root, ["drone"]), resize=(64, 72))
+    img, t = ds[1]
+    x, y, w, h = tiny_box(0, 1)
+    sx, sy = 64 / TINY_SIZE[0], 72 / TINY_SIZE[1]
+    assert img.shape == (3, 72, 64)
+    torch.testing.assert_close(t["boxes"], torch.tensor([[x * sx, y * sy, (x + w) * sx,
+                                                          (y + h) * sy]]))
+    torch.testing.assert_close(t["scale"], torch.tensor([sx, sy]))
+    assert _region_contrast(img, t["boxes"][0]) > 0.4
+
+
+def test_negatives_have_no_boxes_and_unlabelled_frames_are_excluded(tiny_root):
+    entries = list_videos(tiny_root)
+    ds = DroneFrameDataset(entries, frame_stride=1)
+    per_video = Counter(int(v) for v, _ in ds.items)
+    assert all(n <= TINY_LABELLED for n in per_video.values())
+    assert int(ds.items[:, 1].max()) == TINY_LABELLED - 1
+    negatives = 0
+    for i in range(len(ds)):
+        img, t = ds[i]
+        if not ds.videos[int(t["video"])].info.is_drone:
+            negatives += 1
+            assert bool(t["negative"])
+            assert t["boxes"].shape == (0, 4) and t["labels"].shape == (0,)
+            # the bird/airplane is drawn (and labelled in its CSV) but is not a drone
+            assert float(img.max()) > 0.7
+    assert negatives == 2 * TINY_LABELLED
+    assert len(DroneFrameDataset(entries, include_negatives=False)) == 2 * TINY_LABELLED
+    assert len(DroneFrameDataset(entries, include_absent=False, include_negatives=False)) == \
+        2 * TINY_LABELLED - 1
+
+
+def test_frame_stride_and_offset(tiny_root):
+    ds = DroneFrameDataset(list_videos(tiny_root, ["drone"]), frame_stride=4, frame_offset=1)
+    assert sorted({int(f) for _, f in ds.items}) == [1, 5, 9]
+
+
+def test_augmentation_moves_boxes_with_the_flip(tiny_root):
+    entries = list_videos(tiny_root, ["drone"])
+    plain = DroneFrameDataset(entries)
+    aug = DroneFrameDataset(entries, augment=True, hflip_prob=1.0, brightness=0.1,
+                            contrast=0.1, seed=3)
+    img0, t0 = plain[2]
+    img1, t1 = aug[2]
+    w = TINY_SIZE[0]
+    b = t0["boxes"][0]
+    torch.testing.assert_close(t1["boxes"][0], torch.stack([w - b[2], b[1], w - b[0], b[3]]))
+    assert _region_contrast(img1, t1["boxes"][0]) > 0.4
+    assert float(img1.min()) >= 0.0 and float(img1.max()) <= 1.0
+    img2, _ = aug[2]
+    torch.testing.assert_close(img1, img2)  # seeded per (seed, epoch, index)
+    aug.set_epoch(1)
+    assert not torch.equal(aug[2][0], img1)  # the jitter changes with the epoch
+
+
+def test_split_by_video_is_deterministic_stratified_and_disjoint(tiny_root):
+    entries = list_videos(tiny_root)
+    s1 = split_videos(entries, val_fraction=0.5, seed=1)
+    s2 = split_videos(entries, val_fraction=0.5, seed=1)
+    assert [e.key for e in s1["val"]] == [e.key for e in s2["val"]]
+    keys = [e.key for part in s1.values() for e in part]
+    assert sorted(keys) == sorted(e.key for e in entries) and len(set(keys)) == len(keys)
+    assert len(s1["val"]) == 2 and s1["test"] == []
+    with pytest.raises(ValueError, match="val_fraction"):
+        split_videos(entries, val_fraction=1.0)
+    with pytest.raises(ValueError, match="< 1"):
+        split_videos(entries, val_fraction=0.5, test_fraction=0.5)
+
+
+def test_resolve_data_root(tiny_root, tmp_path, monkeypatch):
+    assert resolve_data_root(tiny_root) == tiny_root.resolve()
+    monkeypatch.chdir(tmp_path)
+    assert resolve_data_root("tiny") == tiny_root.resolve()
+    monkeypatch.setenv("SPIKEFUSE_SHARED_DATA", str(tmp_path))
+    assert resolve_data_root("../shared/data/tiny") == tiny_root.resolve()
+    with pytest.raises(ValueError, match="index.csv"):
+        resolve_data_root(tmp_path / "nowhere")
+
+
+def test_chunk_shuffle_sampler_is_a_seeded_permutation(tiny_root):
+    ds = DroneFrameDataset(list_videos(tiny_root))
+    s = ChunkShuffleSampler(ds, chunk=4, seed=0)
+    order = list(s)
+    assert sorted(order) == list(range(len(ds))) and order != list(range(len(ds)))
+    assert all(b == a + 1 for a, b in zip(order[:3], order[1:4], strict=True))  # a run
+    s.set_epoch(1)
+    assert list(s) != order and ds.epoch == 1
+
+
+def test_datamodule_loaders(tiny_root):
+    dm = DroneVideoDataModule(root=str(tiny_root), batch_size=3, val_fraction=0.5,
+                              frame_stride=2, resize=(64, 48))
+    dm.setup("fit")
+    train_keys = {e.key for e in dm.splits["train"]}
+    assert not train_keys & {e.key for e in dm.splits["val"]}
+    images, targets = next(iter(dm.train_dataloader()))
+    assert len(images) == len(targets) == 3 and images[0].shape == (3, 48, 64)
+    assert {"boxes", "labels", "scale"} <= set(targets[0])
+    images, targets = next(iter(dm.val_dataloader()))
+    assert images[0].shape == (3, 48, 64)
+    dm.teardown("fit")
+    with pytest.raises(ValueError, match="batch_size"):
+        DroneVideoDataModule(root=str(tiny_root), batch_size=0)
+
+
+def test_two_roots_are_combined(tmp_path):
+    a = make_tiny_layout(tmp_path / "a")
+    b = make_tiny_layout(tmp_path / "b")
+    entries = list_videos([a, b])
+    assert len(entries) == 8 and len({e.key for e in entries}) == 8
+
+
+# ---- the shared real videos ----------------------------------------------------------------
+
+
+def test_real_boxes_match_csv_and_mark_the_drone(drone_videos):
+    entries = [e for e in list_videos(drone_videos, ["drone"])
+               if e.info.video in ("V_DRONE_001", "V_DRONE_025", "V_DRONE_049")]
+    assert len(entries) == 3
+    ds = DroneFrameDataset(entries, frame_stride=60, include_absent=False, resize=(320, 256))
+    hits = 0
+    for i in range(len(ds)):
+        img, t = ds[i]
+        entry = ds.videos[int(t["video"])]
+        table = read_drone_label_table(drone_video_paths(entry.root, entry.info).labels)
+        x, y, w, h = table.box[int(t["frame"])]
+        torch.testing.assert_close(t["boxes"][0], torch.tensor(
+            [x / 2, y / 2, (x + w) / 2, (y + h) / 2], dtype=torch.float32))
+        # the drone makes its box busier than the same box shifted sideways (the sky)
+        x0, y0, x1, y1 = (int(round(float(v))) for v in t["boxes"][0])
+        g = img.mean(0)
+        bw = max(x1 - x0, 2)
+        sx = x0 + 2 * bw if x1 + 2 * bw < g.shape[1] else x0 - 2 * bw
+        inside, shifted = g[y0:y1 + 1, x0:x1 + 1], g[y0:y1 + 1, sx:sx + bw + 1]
+        hits += float(inside.std()) > 1.5 * float(shifted.std()) + 1e-3
+    assert hits >= 0.7 * len(ds)
+
+
+def test_real_negatives_and_split(drone_videos):
+    entries = list_videos(drone_videos)
+    splits = split_videos(entries, val_fraction=0.2, test_fraction=0.1, seed=0)
+    names = [e.info.video for part in splits.values() for e in part]
+    assert len(names) == len(set(names)) == len(entries)
+    for part in splits.values():
+        assert {e.info.object_class for e in part} == {"drone", "airplane", "bird", "helicopter"}
+    bird = [e for e in entries if e.info.object_class == "bird"][:1]
+    ds = DroneFrameDataset(bird, frame_stride=100)
+    for i in range(len(ds)):
+        _, t = ds[i]
+        assert t["boxes"].shape == (0, 4) and bool(t["negative"])
+        assert int(t["distance_bin"]) == DISTANCE_BINS.index(bird[0].info.distance_bin)
+    assert len(ds) == len(np.arange(0, bird[0].info.labelled_frames, 100))

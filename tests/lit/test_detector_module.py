@@ -1,0 +1,110 @@
+"""DetectorModule: metrics, a short fit on a tiny layout, checkpoint round trips."""
+
+from __future__ import annotations
+
+import lightning as L
+import pytest
+import torch
+
+from spikefuse.detect import load_detector
+from spikefuse.detect.data import DroneVideoDataModule
+from spikefuse.lit import DetectorModule, DroneFrameMetrics
+from spikefuse.lit.detector import MAP_BACKEND
+from tests.detect import make_tiny_layout
+
+
+def _pred(box, score, label=1):
+    return {"boxes": torch.tensor([box], dtype=torch.float32), "scores": torch.tensor([score]),
+            "labels": torch.tensor([label])}
+
+
+def _target(box=None, negative=False, dist=0, scale=1.0):
+    boxes = torch.zeros(0, 4) if box is None else torch.tensor([box], dtype=torch.float32)
+    return {"boxes": boxes, "labels": torch.ones(len(boxes), dtype=torch.int64),
+            "negative": torch.tensor(negative), "distance_bin": torch.tensor(dist),
+            "scale": torch.tensor([scale, scale])}
+
+
+def test_frame_metrics():
+    m = DroneFrameMetrics(centre_radius_px=50, score_threshold=0.5)
+    m.update(
+        [_pred([100, 100, 120, 120], 0.9),  # hit, called
+         _pred([300, 300, 320, 320], 0.3),  # miss (far), not called
+         _pred([10, 10, 20, 20], 0.8),  # false alarm on a bird frame
+         _pred([10, 10, 20, 20], 0.2),  # quiet on a bird frame
+         _pred([55, 55, 65, 65], 0.9, label=0),  # only a non-drone label: no drone box
+         _pred([20, 20, 30, 30], 0.9)],  # half-size frame: 30 px off → 60 px original, miss
+        [_target([90, 90, 110, 110], dist=0), _target([100, 100, 120, 120], dist=2),
+         _target(None, negative=True), _target(None, negative=True),
+         _target([50, 50, 70, 70], dist=1), _target([50, 50, 60, 60], dist=0, scale=0.5)])
+    out = m.compute()
+    assert out["centre_acc"] == pytest.approx(1 / 4)
+    assert out["centre_acc_close"] == pytest.approx(1 / 2)
+    assert out["centre_acc_distant"] == 0.0 and out["centre_acc_medium"] == 0.0
+    assert out["precision"] == pytest.approx(2 / 3)  # tp: frames 0, 5; fp: frame 2
+    assert out["recall"] == pytest.approx(2 / 4)
+    assert out["false_alarm"] == pytest.approx(1 / 2)
+    assert out["false_alarm_negatives"] == pytest.approx(1 / 2)
+    m.reset()
+    assert torch.isnan(torch.tensor(m.compute()["centre_acc"]))
+
+
+@pytest.fixture
+def tiny_dm(tmp_path):
+    root = make_tiny_layout(tmp_path / "tiny")
+    return DroneVideoDataModule(root=str(root), batch_size=2, val_fraction=0.5, frame_stride=3,
+                                resize=(128, 96))
+
+
+def _trainer(tmp_path, **kw):
+    return L.Trainer(accelerator="cpu", devices=1, logger=False, enable_checkpointing=False,
+                     enable_progress_bar=False, enable_model_summary=False,
+                     default_root_dir=tmp_path, **kw)
+
+
+def test_fit_logs_metrics_and_checkpoint_round_trip(tmp_path, tiny_dm):
+    L.seed_everything(0)
+    module = DetectorModule(name="fcos_tiny", image_min_size=96, image_max_size=128, lr=0.005,
+                            warmup_steps=1)
+    trainer = _trainer(tmp_path, max_epochs=1, limit_train_batches=2, limit_val_batches=2,
+                       num_sanity_val_steps=0)
+    trainer.fit(module, datamodule=tiny_dm)
+    logged = trainer.logged_metrics
+    for key in ("train/loss", "val/centre_acc", "val/precision", "val/recall",
+                "val/false_alarm_negatives", "val/centre_acc_close"):
+        assert key in logged, key
+    assert ("val/map_50" in logged) == (MAP_BACKEND is not None)
+
+    ckpt = tmp_path / "m.ckpt"
+    trainer.save_checkpoint(ckpt)
+    images = [torch.rand(3, 96, 128, generator=torch.Generator().manual_seed(1))]
+    module.eval()
+    with torch.no_grad():
+        ref = module(images)[0]
+    again = DetectorModule.load_from_checkpoint(ckpt, weights_only=True).eval()
+    assert again.hparams.name == "fcos_tiny" and again.hparams.image_min_size == 96
+    via_zoo = load_detector(None, ckpt)  # the Lightning checkpoint, read weights-only
+    exported = load_detector(None, module.export_detector(tmp_path / "tiny.pt"))
+    with torch.no_grad():
+        for model in (again, via_zoo, exported):
+            out = model(images)[0]
+            for k in ("boxes", "scores", "labels"):
+                torch.testing.assert_close(out[k], ref[k], rtol=0, atol=0)
+
+
+def test_training_step_returns_the_loss_sum(tiny_dm):
+    torch.manual_seed(0)
+    module = DetectorModule(name="fasterrcnn_squeezenet1_1", image_min_size=96,
+                            image_max_size=128)
+    tiny_dm.setup("fit")
+    batch = next(iter(tiny_dm.train_dataloader()))
+    module.train()
+    loss = module.training_step(batch, 0)
+    assert loss.ndim == 0 and torch.isfinite(loss)
+    loss.backward()
+    assert any(p.grad is not None for p in module.model.parameters())
+
+
+def test_bad_optimizer_and_name():
+    with pytest.raises(ValueError, match="unknown detector"):
+        DetectorModule(name="nope")
