@@ -44,9 +44,17 @@ naming the file and the problem.
 
 from __future__ import annotations
 
+import atexit
 import json
 import math
 import os
+import queue
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
 import uuid
 import warnings
 from collections.abc import Iterator, Mapping
@@ -731,6 +739,20 @@ class Hdf5EventSource:
 # writing
 
 
+def _new_group(parent: h5py.Group, name: str) -> h5py.Group:
+    """A group without timestamps or creation-order tracking, whatever the h5py version and
+    its global configuration: the same recording always gives the same bytes."""
+    gcpl = h5py.h5p.create(h5py.h5p.GROUP_CREATE)
+    gcpl.set_obj_track_times(False)
+    return h5py.Group(h5py.h5g.create(parent.id, name.encode(), gcpl=gcpl))
+
+
+def _new_dataset(group: h5py.Group, name: str, **kwargs) -> h5py.Dataset:
+    """``group.create_dataset`` without timestamps or attribute-order tracking (see
+    :func:`_new_group`)."""
+    return group.create_dataset(name, track_times=False, track_order=False, **kwargs)
+
+
 class Hdf5RecordingWriter:
     """Writes a recording to the project's HDF5 format piece by piece, in bounded memory.
 
@@ -819,7 +841,7 @@ class Hdf5RecordingWriter:
             raise ValueError(f"{self.path}: the folder {self.path.parent} does not exist")
         self._tmp = self.path.parent / f".{self.path.name}.{uuid.uuid4().hex[:12]}.tmp"
         try:
-            self._file = h5py.File(self._tmp, "x")
+            self._file = h5py.File(self._tmp, "x", track_order=False)
         except Exception as exc:
             raise ValueError(f"{self.path}: cannot create {self._tmp}: {exc}") from exc
         self._closed = False
@@ -841,16 +863,16 @@ class Hdf5RecordingWriter:
         f.attrs["version"] = FORMAT_VERSION
         f.attrs["sensor_width"] = self.sensor_size[0]
         f.attrs["sensor_height"] = self.sensor_size[1]
-        f.create_group("provenance")
-        g = f.create_group("events")
+        _new_group(f, "provenance")
+        g = _new_group(f, "events")
         self._ev = {}
         for name, dtype in _EVENT_FIELD_DTYPES.items():
-            self._ev[name] = g.create_dataset(
-                name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(self._chunk,),
+            self._ev[name] = _new_dataset(
+                g, name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(self._chunk,),
                 **self._filters,
             )
-        self._index = g.create_dataset(
-            "index", shape=(0,), maxshape=(None,), dtype=np.int64,
+        self._index = _new_dataset(
+            g, "index", shape=(0,), maxshape=(None,), dtype=np.int64,
             chunks=(_INDEX_FLUSH_ENTRIES,), **self._filters,
         )
         self._pending: list[np.ndarray] = []
@@ -874,7 +896,7 @@ class Hdf5RecordingWriter:
         if name in self._streams_set:
             raise ValueError(f"{self.path}: {name} was already written")
         self._streams_set.add(name)
-        return self._file.create_group(name)
+        return _new_group(self._file, name)
 
     # -- events ---------------------------------------------------------------------------------
 
@@ -977,10 +999,10 @@ class Hdf5RecordingWriter:
         if not isinstance(imu, ImuData):
             raise ValueError(f"set_imu expects ImuData; got {type(imu).__name__}")
         g = self._create_stream("imu")
-        g.create_dataset("t_us", data=imu.t_us.astype(np.int64))
-        g.create_dataset("gyro", data=imu.gyro.astype(np.float64))
+        _new_dataset(g, "t_us", data=imu.t_us.astype(np.int64))
+        _new_dataset(g, "gyro", data=imu.gyro.astype(np.float64))
         if imu.accel is not None:
-            g.create_dataset("accel", data=imu.accel.astype(np.float64))
+            _new_dataset(g, "accel", data=imu.accel.astype(np.float64))
 
     def set_self_velocity(self, series: SampleHoldSeries) -> None:
         """Writes the self-velocity series: ``(v_h, v_v)`` px/s per reading, ``(N, 2)``."""
@@ -992,19 +1014,19 @@ class Hdf5RecordingWriter:
         if v.shape != (len(series), 2):
             raise ValueError(f"self_velocity readings must be (N, 2) px/s; got {v.shape}")
         g = self._create_stream("self_velocity")
-        g.create_dataset("t_us", data=series.t_us)
-        g.create_dataset("v", data=v)
+        _new_dataset(g, "t_us", data=series.t_us)
+        _new_dataset(g, "v", data=v)
 
     def set_ground_truth(self, gt: GroundTruth) -> None:
         """Writes the target ground truth (centre px, box px, visibility, distance m)."""
         if not isinstance(gt, GroundTruth):
             raise ValueError(f"set_ground_truth expects GroundTruth; got {type(gt).__name__}")
         g = self._create_stream("ground_truth")
-        g.create_dataset("t_us", data=gt.t_us)
-        g.create_dataset("center", data=gt.center)
-        g.create_dataset("box", data=gt.box)
-        g.create_dataset("visible", data=gt.visible.astype(bool))
-        g.create_dataset("distance_m", data=gt.distance_m)
+        _new_dataset(g, "t_us", data=gt.t_us)
+        _new_dataset(g, "center", data=gt.center)
+        _new_dataset(g, "box", data=gt.box)
+        _new_dataset(g, "visible", data=gt.visible.astype(bool))
+        _new_dataset(g, "distance_m", data=gt.distance_m)
         if gt.labelled_until_us is not None:
             g.attrs["labelled_until_us"] = int(gt.labelled_until_us)
 
@@ -1096,7 +1118,7 @@ class Hdf5RecordingWriter:
         g = self._create_stream("frames")
         g.attrs["frames_video"] = Path(rel).as_posix()
         g.attrs["frames_video_start"] = start_frame
-        g.create_dataset("t_us", data=t.astype(np.int64))
+        _new_dataset(g, "t_us", data=t.astype(np.int64))
 
     def _append_slow(self, stream: str, name: str, t_us, value: np.ndarray) -> None:
         self._check_open()
@@ -1104,8 +1126,8 @@ class Hdf5RecordingWriter:
         state = self._appended.get(stream)
         if state is None:
             g = self._create_stream(stream)
-            ds = g.create_dataset(
-                name, shape=(0,) + value.shape, maxshape=(None,) + value.shape,
+            ds = _new_dataset(
+                g, name, shape=(0,) + value.shape, maxshape=(None,) + value.shape,
                 dtype=value.dtype, chunks=(1,) + value.shape, **self._filters,
             )
             state = self._appended[stream] = {"ds": ds, "t": [], "group": g}
@@ -1147,7 +1169,7 @@ class Hdf5RecordingWriter:
             self._index.attrs["index_us"] = self._index_us
             self._index.attrs["t_index0_us"] = 0 if self._t_index0 is None else self._t_index0
             for state in self._appended.values():
-                state["group"].create_dataset("t_us", data=np.asarray(state["t"], np.int64))
+                _new_dataset(state["group"], "t_us", data=np.asarray(state["t"], np.int64))
             self._file.flush()
             self._file.close()
             self._closed = True
@@ -1363,6 +1385,355 @@ def convert_to_hdf5(
 
 
 # ---------------------------------------------------------------------------------------------
+# verification in a child process
+
+DEFAULT_VERIFY_TIMEOUT_S = 30.0
+"""Seconds the isolated metadata check of :func:`read_hdf5` may take before the file is
+declared corrupt (libhdf5 loops forever on some damaged files)."""
+_VERIFY_DATA_BYTES = 64 << 20
+"""Decoded bytes of dataset contents the check reads in full; larger datasets get their first
+and last chunk read (which exercises the filters) and their chunk index checked."""
+_VERIFY_START_TIMEOUT_S = 120.0
+_VERIFY_IDLE_S = 120.0
+_VERIFY_MAX_REQUESTS = 1000
+_VERIFY_MEMORY_LIMIT = 8 << 30  # address-space cap of the checking process (bytes, Linux only)
+
+# The checking process runs this source in a bare interpreter (``python -c``), so it imports
+# only h5py, numpy and hdf5plugin (≈0.3–0.6 s), not numba or the rest of spikefuse. It serves
+# one file per request line (JSON ``{"seq", "path", "budget"}`` on stdin, a JSON reply line on
+# the original stdout) and exits when stdin closes or after ``idle_s`` without requests.
+_VERIFY_WORKER = r"""
+import json, os, sys
+
+
+def check_dataset(ds, name, budget, file_size, np, h5py):
+    shape, dtype, chunks = ds.shape, ds.dtype, ds.chunks
+    ds.maxshape
+    dcpl = ds.id.get_create_plist()
+    # data behind a filter this installation lacks are left to the reader's own message
+    decodable = all(
+        h5py.h5z.filter_avail(dcpl.get_filter(k)[0]) for k in range(dcpl.get_nfilters())
+    )
+    try:
+        ds.fillvalue
+    except TypeError:
+        pass
+    layout = dcpl.get_layout()
+    if layout == h5py.h5d.CHUNKED:
+        def check_chunk(info):
+            if info.byte_offset is not None and info.byte_offset + info.size > file_size:
+                raise ValueError(
+                    f"{name}: a chunk of {info.size} bytes at offset {info.byte_offset} lies "
+                    f"past the end of the file ({file_size} bytes)"
+                )
+        if hasattr(ds.id, "chunk_iter"):
+            ds.id.chunk_iter(check_chunk)
+        else:
+            for i in range(min(ds.id.get_num_chunks(), 4096)):
+                check_chunk(ds.id.get_chunk_info(i))
+    elif layout == h5py.h5d.CONTIGUOUS:
+        offset = ds.id.get_offset()
+        if offset is not None and offset + ds.id.get_storage_size() > file_size:
+            raise ValueError(f"{name}: its data lie past the end of the file ({file_size} bytes)")
+    if shape is None or not decodable:
+        return budget
+    nbytes = float(np.prod(shape, dtype=np.float64)) * dtype.itemsize
+    if nbytes <= budget:
+        ds[()]
+        return budget - int(nbytes)
+    if chunks is not None and all(shape):
+        # too large to decode whole here: its first and last chunks exercise the filters
+        ds[tuple(slice(0, c) for c in chunks)]
+        ds[tuple(slice((d - 1) // c * c, (d - 1) // c * c + c) for d, c in zip(shape, chunks))]
+    return budget
+
+
+def check(path, budget, at):
+    import h5py
+    import numpy as np
+
+    file_size = os.path.getsize(path)
+    n = 0
+    with h5py.File(path, "r") as f:
+        seen = set()
+        stack = [("/", f)]
+        while stack:
+            name, obj = stack.pop()
+            at(name)
+            info = h5py.h5o.get_info(obj.id)
+            if (info.fileno, info.addr) in seen:
+                continue
+            seen.add((info.fileno, info.addr))
+            n += 1
+            for attr in obj.attrs:
+                at(f"attribute {attr!r} of {name}")
+                try:
+                    obj.attrs[attr]
+                except TypeError:  # a type numpy cannot hold: h5py never reads it either
+                    pass
+            at(name)
+            if isinstance(obj, h5py.Dataset):
+                try:
+                    budget = check_dataset(obj, name, budget, file_size, np, h5py)
+                except TypeError:
+                    pass
+            elif isinstance(obj, h5py.Group):
+                for link in obj:
+                    at(name.rstrip("/") + "/" + link)
+                    obj.get(link, getlink=True)
+                    child = obj.get(link)  # follows soft and external links; None if dangling
+                    if child is not None:
+                        stack.append((name.rstrip("/") + "/" + link, child))
+    return n
+
+
+def read_line(buf, idle_s):
+    import select
+
+    while b"\n" not in buf:
+        if idle_s > 0 and os.name == "posix" and not select.select([0], [], [], idle_s)[0]:
+            return None, buf
+        chunk = os.read(0, 1 << 16)
+        if not chunk:
+            return None, buf
+        buf += chunk
+    line, _, rest = buf.partition(b"\n")
+    return line, rest
+
+
+def main(memory_limit, idle_s):
+    out = os.fdopen(os.dup(1), "w", encoding="utf-8")
+    os.dup2(2, 1)  # stray prints of C libraries must not mix with the replies
+    try:
+        import resource
+
+        resource.setrlimit(resource.RLIMIT_AS, (memory_limit, memory_limit))
+    except (ImportError, ValueError, OSError):
+        pass
+    import h5py  # noqa: F401
+    try:
+        import hdf5plugin  # noqa: F401
+    except ImportError:
+        pass
+    out.write(json.dumps({"ready": os.getpid()}) + "\n")
+    out.flush()
+    buf = b""
+    while True:
+        line, buf = read_line(buf, idle_s)
+        if line is None:
+            return
+        req = json.loads(line)
+        where = [None]
+
+        def at(what):
+            # progress notes name the object being read when the process hangs or crashes
+            where[0] = what
+            out.write(json.dumps({"at": what, "seq": req["seq"]}) + "\n")
+            out.flush()
+
+        try:
+            reply = {"ok": check(req["path"], req["budget"], at)}
+        except MemoryError:
+            reply = {"error": "ran out of memory (corrupt sizes?)", "restart": 1}
+        except Exception as exc:
+            reply = {"error": f"{type(exc).__name__}: {exc}"}
+        reply["where"] = where[0]
+        reply["seq"] = req["seq"]
+        out.write(json.dumps(reply) + "\n")
+        out.flush()
+
+
+main(int(sys.argv[1]), float(sys.argv[2]))
+"""
+
+
+def _signal_name(rc: int | None) -> str:
+    if rc is None or rc >= 0:
+        return f"exit status {rc}"
+    try:
+        return signal.Signals(-rc).name
+    except ValueError:
+        return f"signal {-rc}"
+
+
+class _Verifier:
+    """The long-lived checking process of :func:`read_hdf5` (one per parent process, started
+    on first use, replaced after a timeout, a crash or :data:`_VERIFY_MAX_REQUESTS` files, and
+    exiting by itself after :data:`_VERIFY_IDLE_S` idle seconds)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._proc: subprocess.Popen | None = None
+        self._replies: queue.Queue | None = None
+        self._stderr = None
+        self._served = 0
+        self._seq = 0
+
+    def check(self, path: Path, timeout_s: float) -> None:
+        """Raises ValueError naming ``path`` unless the checking process reads every object,
+        attribute and dataset description of the file (and the small datasets' contents)
+        within ``timeout_s`` seconds."""
+        with self._lock:
+            for attempt in (0, 1):
+                self._ensure_started()
+                proc, replies = self._proc, self._replies
+                self._seq += 1
+                req = {"seq": self._seq, "path": os.fsdecode(os.path.abspath(path)),
+                       "budget": _VERIFY_DATA_BYTES}
+                try:
+                    proc.stdin.write((json.dumps(req) + "\n").encode())
+                    proc.stdin.flush()
+                except OSError:  # it died between requests (idle exit, killed): start anew
+                    self._stop()
+                    continue
+                progress: list[str] = []
+                try:
+                    reply = self._wait(replies, self._seq, timeout_s, progress)
+                except BaseException:  # KeyboardInterrupt while waiting
+                    self._stop()
+                    raise
+                at = f" at {progress[-1]}" if progress else ""
+                if reply is None:  # the process died on this file
+                    rc = self._stop()
+                    if attempt == 0 and not progress and rc is not None and rc >= 0:
+                        continue  # an idle exit racing the request: try once more
+                    raise ValueError(
+                        f"{path}: libhdf5 crashed ({_signal_name(rc)}) in the process checking "
+                        f"the file{at}; the file is corrupt"
+                    )
+                if reply == "timeout":
+                    self._stop()
+                    raise ValueError(
+                        f"{path}: checking the file did not finish within {timeout_s:g} s "
+                        f"(stuck{at or ' opening it'}; libhdf5 loops forever on some corrupt "
+                        "files); the file is probably corrupt (raise verify_timeout_s for a huge "
+                        "file on a slow disk)"
+                    )
+                self._served += 1
+                if reply.get("restart") or self._served >= _VERIFY_MAX_REQUESTS:
+                    self._stop()
+                if "error" in reply:
+                    if reply.get("where") is None:
+                        raise ValueError(
+                            f"{path}: not a readable HDF5 file (empty, truncated or another "
+                            f"format): {reply['error']}"
+                        )
+                    raise ValueError(
+                        f"{path}: corrupt HDF5 file: reading {reply['where']}: {reply['error']}"
+                    )
+                return
+
+    @staticmethod
+    def _wait(replies: queue.Queue, seq: int | None, timeout_s: float,
+              progress: list[str] | None = None):
+        """The reply to request ``seq`` (``None``: the start message), ``None`` when the
+        process exits first, or ``"timeout"``; progress notes go to ``progress``."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return "timeout"
+            try:
+                reply = replies.get(timeout=left)
+            except queue.Empty:
+                return "timeout"
+            if reply is None:
+                return None
+            if reply.get("seq") != seq:
+                continue
+            if "at" in reply:
+                if progress is not None:
+                    progress[:] = [str(reply["at"])]
+                continue
+            return reply
+
+    def _ensure_started(self) -> None:
+        if self._proc is not None and self._proc.poll() is None:
+            return
+        self._stop()
+        self._stderr = tempfile.TemporaryFile()
+        cmd = [sys.executable, "-c", _VERIFY_WORKER, str(_VERIFY_MEMORY_LIMIT),
+               str(_VERIFY_IDLE_S)]
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+               "MKL_NUM_THREADS": "1", "PYTHONDONTWRITEBYTECODE": "1"}
+        proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                stderr=self._stderr, env=env, close_fds=True)
+        replies: queue.Queue = queue.Queue()
+
+        def pump() -> None:
+            for line in proc.stdout:
+                if line.startswith(b"{"):
+                    try:
+                        replies.put(json.loads(line))
+                    except ValueError:
+                        pass
+            replies.put(None)
+
+        threading.Thread(target=pump, name="spikefuse-hdf5-verify", daemon=True).start()
+        self._proc, self._replies, self._served = proc, replies, 0
+        ready = self._wait(replies, None, _VERIFY_START_TIMEOUT_S)
+        if isinstance(ready, dict) and "ready" in ready:
+            return
+        rc = self._stop(keep_stderr=True)
+        self._stderr.seek(0)
+        tail = self._stderr.read().decode("utf-8", "replace").strip()[-800:]
+        self._stderr.close()
+        self._stderr = None
+        status = "no reply" if rc is None else _signal_name(rc)
+        raise RuntimeError(
+            f"the HDF5 checking process did not start ({status}): {tail or 'no output'}; "
+            "pass verify=False to read without it"
+        )
+
+    def _stop(self, keep_stderr: bool = False) -> int | None:
+        """Ends the checking process; returns its exit status (negative: the signal)."""
+        proc, self._proc, self._replies = self._proc, None, None
+        rc = None
+        if proc is not None:
+            if proc.poll() is None:
+                proc.kill()
+            try:
+                rc = proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                pass
+            for pipe in (proc.stdin, proc.stdout):
+                try:
+                    pipe.close()
+                except OSError:
+                    pass
+        if self._stderr is not None and not keep_stderr:
+            self._stderr.close()
+            self._stderr = None
+        return rc
+
+    def close(self) -> None:
+        """Lets the checking process exit (closing its stdin) or kills it."""
+        with self._lock:
+            proc = self._proc
+            if proc is not None and proc.poll() is None:
+                try:
+                    proc.stdin.close()
+                    proc.wait(timeout=2)
+                except (OSError, subprocess.TimeoutExpired):
+                    pass
+            self._stop()
+
+    def _after_fork(self) -> None:
+        # a forked child must not use its parent's checking process or a lock held at the fork
+        # (the parent's Popen is kept referenced so that its finaliser never runs here)
+        self._inherited = (self._proc, self._stderr)
+        self._lock = threading.Lock()
+        self._proc = self._replies = self._stderr = None
+        self._served = 0
+
+
+_VERIFIER = _Verifier()
+atexit.register(_VERIFIER.close)
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_VERIFIER._after_fork)
+
+
+# ---------------------------------------------------------------------------------------------
 # reading
 
 
@@ -1372,6 +1743,8 @@ def read_hdf5(
     sensor_size: tuple[int, int] | str | None = None,
     block_events: int = DEFAULT_BLOCK_EVENTS,
     chunk_cache_bytes: int | None = None,
+    verify: bool = True,
+    verify_timeout_s: float = DEFAULT_VERIFY_TIMEOUT_S,
 ) -> Recording:
     """Opens an HDF5 recording: the project's format or a DSEC-style event file.
 
@@ -1410,10 +1783,18 @@ def read_hdf5(
     if path.is_dir():
         raise ValueError(f"{path}: is a folder, not an HDF5 file")
     block_events = _check_positive_int(block_events, "block_events")
+    if isinstance(verify_timeout_s, bool) or not (
+        isinstance(verify_timeout_s, (int, float)) and 0 < verify_timeout_s < math.inf
+    ):
+        raise ValueError(
+            f"verify_timeout_s must be a positive number of seconds; got {verify_timeout_s!r}"
+        )
     try:  # registers Blosc, Zstd … filters (DSEC's files use Blosc) when it is installed
         import hdf5plugin  # noqa: F401
     except ImportError:
         pass
+    if verify:
+        _VERIFIER.check(path, float(verify_timeout_s))
     try:
         f = h5py.File(path, "r")
     except Exception as exc:

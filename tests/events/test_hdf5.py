@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 import warnings
 from pathlib import Path
 
@@ -30,6 +31,7 @@ from spikefuse.events import (
     make_events,
     open_recording,
 )
+from spikefuse.events import hdf5 as hdf5_module
 from spikefuse.events.hdf5 import (
     FORMAT_NAME,
     FORMAT_VERSION,
@@ -49,6 +51,9 @@ HYPOTHESIS = settings(
     deadline=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
 )
+VERIFY_TIMEOUT_S = 5.0
+"""Time limit of the isolated metadata check in the corruption tests: a file that makes libhdf5
+loop costs this long (the default, 30 s, would make the fuzzing tests slow)."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -745,7 +750,7 @@ def test_convert_from_generic_event_source(tmp_path, rng):
 def _full_read(path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        with read_hdf5(path, block_events=300) as rec:
+        with read_hdf5(path, block_events=300, verify_timeout_s=VERIFY_TIMEOUT_S) as rec:
             ev = rec.events.read_all()
             n = sum(ep.events.size for ep in rec.events.iter_epochs(1000))
             assert n == ev.size
@@ -780,11 +785,125 @@ def test_random_bytes_raise_value_error(tmp_path, data, signature):
     assert str(path) in str(exc.value)
 
 
-@pytest.fixture(scope="module")
-def valid_bytes(tmp_path_factory):
-    path = tmp_path_factory.mktemp("valid") / "valid.h5"
+def _valid_file(path):
+    """The corruption tests' file: every stream, 1500 events in chunks of 200, Blosc-LZ4."""
     write_hdf5(full_recording(np.random.default_rng(7), n=1500), path, chunk_events=200)
     return path.read_bytes()
+
+
+@pytest.fixture(scope="module")
+def valid_bytes(tmp_path_factory):
+    # byte-identical on every run (no timestamps in the file, see the test below), so the
+    # hypothesis tests corrupt the same bytes in every run: with CI=true (derandomized) their
+    # examples are fixed and a failure found there reproduces anywhere
+    return _valid_file(tmp_path_factory.mktemp("valid") / "valid.h5")
+
+
+def test_writer_output_is_byte_deterministic(tmp_path, valid_bytes):
+    (tmp_path / "other").mkdir()
+    again = _valid_file(tmp_path / "other" / "again.h5")
+    assert again == valid_bytes
+    with h5py.File(tmp_path / "other" / "again.h5", "r") as f:
+        times = []
+        f.visititems(lambda name, obj: times.append(h5py.h5o.get_info(obj.id).mtime))
+        times.append(h5py.h5o.get_info(f.id).mtime)  # the root group
+    assert set(times) == {0}, "objects carry timestamps"
+
+
+def _global_heap_loop(valid_bytes) -> bytes:
+    """A file on which libhdf5 (2.0) loops forever: the first object of the global heap (where
+    the variable-length string attributes live) made a free-space entry of size 0, so the heap
+    parser (H5HG__cache_heap_deserialize) never advances. The hypothesis test below hit the same
+    loop in CI (a heap object's size overwritten), hanging at the ``format`` attribute."""
+    data = bytearray(valid_bytes)
+    heap = data.find(b"GCOL")
+    assert heap > 0
+    data[heap + 16 : heap + 32] = bytes(16)  # object 0: index 0, no references, size 0
+    return bytes(data)
+
+
+def _blosc_without_parameters(valid_bytes) -> bytes:
+    """A file that crashes the process reading it (SIGSEGV in hdf5plugin's Blosc filter, which
+    dereferences its parameters without checking their count): the first dataset's filter
+    pipeline message keeps the Blosc filter but lists 0 parameters."""
+    data = bytearray(valid_bytes)
+    name = data.find(b"blosc\x00")
+    assert name > 0 and data[name - 2 : name] == b"\x07\x00"  # 7 parameters
+    data[name - 2 : name] = b"\x00\x00"
+    return bytes(data)
+
+
+def test_file_that_makes_libhdf5_loop_raises_value_error(tmp_path, valid_bytes):
+    path = tmp_path / "loop.h5"
+    path.write_bytes(_global_heap_loop(valid_bytes))
+    start = time.monotonic()
+    with pytest.raises(ValueError, match="did not finish within 2 s") as exc:
+        read_hdf5(path, verify_timeout_s=2)
+    assert time.monotonic() - start < 20
+    assert str(path) in str(exc.value)
+    good = tmp_path / "good.h5"
+    good.write_bytes(valid_bytes)
+    with read_hdf5(good) as rec:  # a fresh checking process takes over
+        assert rec.num_events > 0
+
+
+def test_file_that_crashes_libhdf5_raises_value_error(tmp_path, valid_bytes):
+    path = tmp_path / "crash.h5"
+    path.write_bytes(_blosc_without_parameters(valid_bytes))
+    with pytest.raises(ValueError) as exc:
+        _full_read(path)
+    assert str(path) in str(exc.value)
+    good = tmp_path / "good.h5"
+    good.write_bytes(valid_bytes)
+    _full_read(good)
+
+
+def test_verify_false_skips_the_check(tmp_path, valid_bytes, monkeypatch):
+    path = tmp_path / "good.h5"
+    path.write_bytes(valid_bytes)
+
+    def no_check(*args):
+        raise AssertionError("checked")
+
+    monkeypatch.setattr(hdf5_module._VERIFIER, "check", no_check)
+    with read_hdf5(path, verify=False) as rec:
+        assert rec.num_events > 0
+    with pytest.raises(AssertionError, match="checked"):
+        read_hdf5(path)
+    for bad in (0, -1.0, float("nan"), float("inf"), True, "5"):
+        with pytest.raises(ValueError, match="verify_timeout_s"):
+            read_hdf5(path, verify=False, verify_timeout_s=bad)
+
+
+@pytest.mark.parametrize(
+    "worker, match",
+    [
+        ("import sys; sys.exit(3)", "did not start"),
+        ("import json, os, signal, sys\n"
+         "print(json.dumps({'ready': 1}), flush=True)\n"
+         "sys.stdin.readline()\n"
+         "os.kill(os.getpid(), signal.SIGSEGV)\n", "crashed \\(SIGSEGV\\)"),
+        ("import json, sys, time\n"
+         "print(json.dumps({'ready': 1}), flush=True)\n"
+         "sys.stdin.readline()\n"
+         "time.sleep(60)\n", "did not finish within 0.5 s"),
+    ],
+    ids=["no start", "crash", "hang"],
+)
+def test_checking_process_failures(tmp_path, valid_bytes, monkeypatch, worker, match):
+    """The parent's side of the protocol, with stand-ins for the checking process."""
+    path = tmp_path / "good.h5"
+    path.write_bytes(valid_bytes)
+    verifier = hdf5_module._Verifier()
+    monkeypatch.setattr(hdf5_module, "_VERIFIER", verifier)
+    monkeypatch.setattr(hdf5_module, "_VERIFY_WORKER", worker)
+    monkeypatch.setattr(hdf5_module, "_VERIFY_START_TIMEOUT_S", 30.0)
+    error = RuntimeError if match == "did not start" else ValueError
+    with pytest.raises(error, match=match) as exc:
+        read_hdf5(path, verify_timeout_s=0.5)
+    if error is ValueError:
+        assert str(path) in str(exc.value)
+    assert verifier._proc is None  # stopped, to be replaced on the next call
 
 
 @HYPOTHESIS
