@@ -40,6 +40,23 @@ DSEC-style files (``events/{x, y, t, p}``, optional ``ms_to_idx`` and ``t_offset
 Every malformed file — not HDF5, truncated, empty, missing or mistyped datasets, mismatched
 lengths, decreasing timestamps, coordinates outside the sensor — raises :class:`ValueError`
 naming the file and the problem.
+
+**Corrupt files and libhdf5.** libhdf5 and its filters do not survive every damaged file:
+fuzzing the project's own files (a few overwritten bytes, ``tests/events/test_hdf5.py``) found
+files on which libhdf5 2.0 loops forever parsing the global heap that holds the string
+attributes (``H5HG__cache_heap_deserialize``, reached from ``f.attrs["format"]``), and files
+that crash the process (SIGSEGV) in the Blosc filter — a filter message without parameters, or a
+chunk whose block offsets point outside it — each in roughly 1 of 3000 files with a few random
+bytes overwritten (libhdf5 2.0, hdf5plugin 7.1). So by default :func:`read_hdf5` first has a
+separate Python process (h5py, numpy and hdf5plugin only) open the file and read every group,
+link, attribute and dataset description and decode every stored chunk; a file that makes it
+crash, hang (no progress for ``verify_timeout_s``) or fail raises :class:`ValueError`, and only
+then does this process open the file. Measured on the project's 2-core machine: ≈0.2 s to start
+the checking process on the first call, then ≈20 ms per small file (70 kB) and ≈0.13 s per 10 M
+events (Blosc-LZ4, 39 MB), against ≈8 ms to open without the check; an unchanged file checked
+before (and last changed more than a few seconds before that) is not checked again.
+``verify=False`` skips the check for trusted files. The file is read twice — by the check, then
+by the reader — so a file changed between the two (or while a recording is open) is not covered.
 """
 
 from __future__ import annotations
@@ -57,6 +74,7 @@ import threading
 import time
 import uuid
 import warnings
+from collections import OrderedDict
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
@@ -1388,25 +1406,27 @@ def convert_to_hdf5(
 # verification in a child process
 
 DEFAULT_VERIFY_TIMEOUT_S = 30.0
-"""Seconds the isolated metadata check of :func:`read_hdf5` may take before the file is
+"""Seconds the isolated check of :func:`read_hdf5` may go without progress before the file is
 declared corrupt (libhdf5 loops forever on some damaged files)."""
-_VERIFY_DATA_BYTES = 64 << 20
-"""Decoded bytes of dataset contents the check reads in full; larger datasets get their first
-and last chunk read (which exercises the filters) and their chunk index checked."""
+_VERIFY_SLAB_BYTES = 16 << 20
+"""Decoded bytes the checking process reads at a time."""
 _VERIFY_START_TIMEOUT_S = 120.0
 _VERIFY_IDLE_S = 120.0
 _VERIFY_MAX_REQUESTS = 1000
 _VERIFY_MEMORY_LIMIT = 8 << 30  # address-space cap of the checking process (bytes, Linux only)
+_VERIFIED_CACHE = 4096  # files remembered as checked (by their stat signature)
+_VERIFY_SETTLED_S = 5.0  # ... when last changed longer ago than this
 
 # The checking process runs this source in a bare interpreter (``python -c``), so it imports
-# only h5py, numpy and hdf5plugin (≈0.3–0.6 s), not numba or the rest of spikefuse. It serves
-# one file per request line (JSON ``{"seq", "path", "budget"}`` on stdin, a JSON reply line on
-# the original stdout) and exits when stdin closes or after ``idle_s`` without requests.
+# only h5py, numpy and hdf5plugin (≈0.2 s to start), not numba or the rest of spikefuse. It serves
+# one file per request line (JSON ``{"seq", "path", "slab"}`` on stdin; progress notes
+# ``{"seq", "at"}`` and one reply ``{"seq", "ok" | "error", "where"}`` per line on the original
+# stdout) and exits when stdin closes or after ``idle_s`` without requests.
 _VERIFY_WORKER = r"""
-import json, os, sys
+import json, os, sys, time
 
 
-def check_dataset(ds, name, budget, file_size, np, h5py):
+def check_dataset(ds, name, file_size, slab, at, h5py):
     shape, dtype, chunks = ds.shape, ds.dtype, ds.chunks
     ds.maxshape
     dcpl = ds.id.get_create_plist()
@@ -1419,38 +1439,60 @@ def check_dataset(ds, name, budget, file_size, np, h5py):
     except TypeError:
         pass
     layout = dcpl.get_layout()
+    offsets = []
+    stored = True
     if layout == h5py.h5d.CHUNKED:
         def check_chunk(info):
             if info.byte_offset is not None and info.byte_offset + info.size > file_size:
                 raise ValueError(
-                    f"{name}: a chunk of {info.size} bytes at offset {info.byte_offset} lies "
-                    f"past the end of the file ({file_size} bytes)"
+                    f"a chunk of {info.size} bytes at offset {info.byte_offset} lies past the "
+                    f"end of the file ({file_size} bytes)"
                 )
+            offsets.append(info.chunk_offset)
         if hasattr(ds.id, "chunk_iter"):
             ds.id.chunk_iter(check_chunk)
         else:
-            for i in range(min(ds.id.get_num_chunks(), 4096)):
+            for i in range(ds.id.get_num_chunks()):
                 check_chunk(ds.id.get_chunk_info(i))
     elif layout == h5py.h5d.CONTIGUOUS:
         offset = ds.id.get_offset()
-        if offset is not None and offset + ds.id.get_storage_size() > file_size:
-            raise ValueError(f"{name}: its data lie past the end of the file ({file_size} bytes)")
-    if shape is None or not decodable:
-        return budget
-    nbytes = float(np.prod(shape, dtype=np.float64)) * dtype.itemsize
-    if nbytes <= budget:
+        stored = offset is not None  # else never written (or stored outside the file)
+        if stored and offset + ds.id.get_storage_size() > file_size:
+            raise ValueError(f"its data lie past the end of the file ({file_size} bytes)")
+    if shape is None or not decodable or not stored or layout == h5py.h5d.VIRTUAL:
+        return
+    if not shape:
         ds[()]
-        return budget - int(nbytes)
-    if chunks is not None and all(shape):
-        # too large to decode whole here: its first and last chunks exercise the filters
-        ds[tuple(slice(0, c) for c in chunks)]
-        ds[tuple(slice((d - 1) // c * c, (d - 1) // c * c + c) for d, c in zip(shape, chunks))]
-    return budget
+        return
+    # decode everything stored (unallocated chunks hold only the fill value), so libhdf5 and
+    # the filters have run on every byte the reader may decode later
+    row = dtype.itemsize
+    for d in shape[1:]:
+        row *= d
+    if layout != h5py.h5d.CHUNKED:
+        step = max(1, slab // max(row, 1))
+        for a in range(0, shape[0], step):
+            ds[a : a + step]
+            at(f"{name}[{a}:{a + step}]", True)
+    elif tuple(chunks[1:]) == tuple(shape[1:]):  # chunked along the first axis only
+        per = max(1, slab // max(row * chunks[0], 1)) * chunks[0]
+        starts = sorted(o[0] for o in offsets)
+        i = 0
+        while i < len(starts):
+            a = b = starts[i]
+            while i < len(starts) and starts[i] == b and b - a < per:
+                b += chunks[0]
+                i += 1
+            ds[a:b]
+            at(f"{name}[{a}:{b}]", True)
+    else:
+        for o in offsets:
+            ds[tuple(slice(x, x + c) for x, c in zip(o, chunks))]
+            at(f"{name}[{o}]", True)
 
 
-def check(path, budget, at):
+def check(path, slab, at):
     import h5py
-    import numpy as np
 
     file_size = os.path.getsize(path)
     n = 0
@@ -1474,8 +1516,8 @@ def check(path, budget, at):
             at(name)
             if isinstance(obj, h5py.Dataset):
                 try:
-                    budget = check_dataset(obj, name, budget, file_size, np, h5py)
-                except TypeError:
+                    check_dataset(obj, name, file_size, slab, at, h5py)
+                except TypeError:  # a type numpy cannot hold: h5py never reads it either
                     pass
             elif isinstance(obj, h5py.Group):
                 for link in obj:
@@ -1524,15 +1566,23 @@ def main(memory_limit, idle_s):
             return
         req = json.loads(line)
         where = [None]
+        last = [0.0]
 
-        def at(what):
-            # progress notes name the object being read when the process hangs or crashes
-            where[0] = what
+        def at(what, data=False):
+            # progress notes name what is read when the process hangs or crashes, and keep
+            # the parent waiting while a large file is decoded (data notes: ≤ 5 a second)
+            if data:
+                now = time.monotonic()
+                if now - last[0] < 0.2:
+                    return
+                last[0] = now
+            else:
+                where[0] = what
             out.write(json.dumps({"at": what, "seq": req["seq"]}) + "\n")
             out.flush()
 
         try:
-            reply = {"ok": check(req["path"], req["budget"], at)}
+            reply = {"ok": check(req["path"], req["slab"], at)}
         except MemoryError:
             reply = {"error": "ran out of memory (corrupt sizes?)", "restart": 1}
         except Exception as exc:
@@ -1556,10 +1606,24 @@ def _signal_name(rc: int | None) -> str:
         return f"signal {-rc}"
 
 
+def _stat_key(path: Path) -> tuple[int, ...] | None:
+    """What identifies one version of a file: device, inode, size, modification and change
+    times (ns); ``None`` when it cannot be read."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+
+
 class _Verifier:
     """The long-lived checking process of :func:`read_hdf5` (one per parent process, started
     on first use, replaced after a timeout, a crash or :data:`_VERIFY_MAX_REQUESTS` files, and
-    exiting by itself after :data:`_VERIFY_IDLE_S` idle seconds)."""
+    exiting by itself after :data:`_VERIFY_IDLE_S` idle seconds), and the files found good,
+    remembered by their :func:`_stat_key` so that reopening an unchanged file costs one
+    ``stat``. Only files last changed more than :data:`_VERIFY_SETTLED_S` before their check
+    are remembered: a file rewritten in place within one tick of the file system's clock
+    (milliseconds, or 2 s on FAT) keeps its signature, so a fresh file is checked each time."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
@@ -1568,66 +1632,86 @@ class _Verifier:
         self._stderr = None
         self._served = 0
         self._seq = 0
+        self._verified: OrderedDict[tuple[int, ...], None] = OrderedDict()
+
+    def _remember(self, key: tuple[int, ...]) -> None:
+        self._verified[key] = None
+        self._verified.move_to_end(key)
+        while len(self._verified) > _VERIFIED_CACHE:
+            self._verified.popitem(last=False)
 
     def check(self, path: Path, timeout_s: float) -> None:
         """Raises ValueError naming ``path`` unless the checking process reads every object,
-        attribute and dataset description of the file (and the small datasets' contents)
-        within ``timeout_s`` seconds."""
+        attribute, dataset description and stored chunk of the file, going no longer than
+        ``timeout_s`` seconds without progress."""
+        key = _stat_key(path)
         with self._lock:
-            for attempt in (0, 1):
-                self._ensure_started()
-                proc, replies = self._proc, self._replies
-                self._seq += 1
-                req = {"seq": self._seq, "path": os.fsdecode(os.path.abspath(path)),
-                       "budget": _VERIFY_DATA_BYTES}
-                try:
-                    proc.stdin.write((json.dumps(req) + "\n").encode())
-                    proc.stdin.flush()
-                except OSError:  # it died between requests (idle exit, killed): start anew
-                    self._stop()
-                    continue
-                progress: list[str] = []
-                try:
-                    reply = self._wait(replies, self._seq, timeout_s, progress)
-                except BaseException:  # KeyboardInterrupt while waiting
-                    self._stop()
-                    raise
-                at = f" at {progress[-1]}" if progress else ""
-                if reply is None:  # the process died on this file
-                    rc = self._stop()
-                    if attempt == 0 and not progress and rc is not None and rc >= 0:
-                        continue  # an idle exit racing the request: try once more
-                    raise ValueError(
-                        f"{path}: libhdf5 crashed ({_signal_name(rc)}) in the process checking "
-                        f"the file{at}; the file is corrupt"
-                    )
-                if reply == "timeout":
-                    self._stop()
-                    raise ValueError(
-                        f"{path}: checking the file did not finish within {timeout_s:g} s "
-                        f"(stuck{at or ' opening it'}; libhdf5 loops forever on some corrupt "
-                        "files); the file is probably corrupt (raise verify_timeout_s for a huge "
-                        "file on a slow disk)"
-                    )
-                self._served += 1
-                if reply.get("restart") or self._served >= _VERIFY_MAX_REQUESTS:
-                    self._stop()
-                if "error" in reply:
-                    if reply.get("where") is None:
-                        raise ValueError(
-                            f"{path}: not a readable HDF5 file (empty, truncated or another "
-                            f"format): {reply['error']}"
-                        )
-                    raise ValueError(
-                        f"{path}: corrupt HDF5 file: reading {reply['where']}: {reply['error']}"
-                    )
+            if key is not None and key in self._verified:
+                self._verified.move_to_end(key)
                 return
+            self._check(path, timeout_s)
+            settled = key is not None and (
+                time.time_ns() - max(key[3], key[4]) > _VERIFY_SETTLED_S * 1e9
+            )
+            if settled and _stat_key(path) == key:
+                self._remember(key)
+
+    def _check(self, path: Path, timeout_s: float) -> None:
+        for attempt in (0, 1):
+            self._ensure_started()
+            proc, replies = self._proc, self._replies
+            self._seq += 1
+            req = {"seq": self._seq, "path": os.fsdecode(os.path.abspath(path)),
+                   "slab": _VERIFY_SLAB_BYTES}
+            try:
+                proc.stdin.write((json.dumps(req) + "\n").encode())
+                proc.stdin.flush()
+            except OSError:  # it died between requests (idle exit, killed): start anew
+                self._stop()
+                continue
+            progress: list[str] = []
+            try:
+                reply = self._wait(replies, self._seq, timeout_s, progress)
+            except BaseException:  # KeyboardInterrupt while waiting
+                self._stop()
+                raise
+            at = f" at {progress[-1]}" if progress else ""
+            if reply is None:  # the process died on this file
+                rc = self._stop()
+                if attempt == 0 and not progress and rc is not None and rc >= 0:
+                    continue  # an idle exit racing the request: try once more
+                raise ValueError(
+                    f"{path}: libhdf5 crashed ({_signal_name(rc)}) in the process checking the "
+                    f"file{at}; the file is corrupt"
+                )
+            if reply == "timeout":
+                self._stop()
+                raise ValueError(
+                    f"{path}: checking the file made no progress for {timeout_s:g} s (stuck"
+                    f"{at or ' opening it'}; libhdf5 loops forever on some corrupt files) and "
+                    "was stopped; the file is probably corrupt (raise verify_timeout_s for a "
+                    "slow disk)"
+                )
+            self._served += 1
+            if reply.get("restart") or self._served >= _VERIFY_MAX_REQUESTS:
+                self._stop()
+            if "error" in reply:
+                if reply.get("where") is None:
+                    raise ValueError(
+                        f"{path}: not a readable HDF5 file (empty, truncated or another "
+                        f"format): {reply['error']}"
+                    )
+                raise ValueError(
+                    f"{path}: corrupt HDF5 file: reading {reply['where']}: {reply['error']}"
+                )
+            return
 
     @staticmethod
     def _wait(replies: queue.Queue, seq: int | None, timeout_s: float,
               progress: list[str] | None = None):
         """The reply to request ``seq`` (``None``: the start message), ``None`` when the
-        process exits first, or ``"timeout"``; progress notes go to ``progress``."""
+        process exits first, or ``"timeout"`` after ``timeout_s`` seconds without a reply or a
+        progress note (kept, the last one, in ``progress``)."""
         deadline = time.monotonic() + timeout_s
         while True:
             left = deadline - time.monotonic()
@@ -1644,6 +1728,7 @@ class _Verifier:
             if "at" in reply:
                 if progress is not None:
                     progress[:] = [str(reply["at"])]
+                deadline = time.monotonic() + timeout_s
                 continue
             return reply
 
@@ -1769,13 +1854,23 @@ def read_hdf5(
         block_events: events read at a time when streaming (memory ≈ 13 B per event).
         chunk_cache_bytes: HDF5 chunk cache of each event dataset in bytes; by default room
             for one chunk (1.25 × its size). Other datasets use HDF5's default (1 MiB).
+        verify: check the file in a separate process first (see the module docstring): every
+            group, attribute and dataset description is read and every stored chunk decoded
+            there, so a file on which libhdf5 or a filter loops forever or crashes raises
+            ValueError instead of hanging or killing this process. ``False`` skips the check
+            (for trusted files, e.g. in hot loops); a file changed after the check is read
+            unchecked.
+        verify_timeout_s: seconds the check may go without progress before the file is
+            declared corrupt (progress is reported per object and per 16 MiB decoded).
 
     Returns:
         The :class:`~spikefuse.events.recording.Recording`; its ``closer`` closes the file.
 
     Raises:
         ValueError: naming the file and the problem, for any file that is missing, not HDF5,
-            truncated, of another layout, or malformed.
+            truncated, of another layout, or malformed — also when the checking process
+            crashes or makes no progress for ``verify_timeout_s`` on it.
+        RuntimeError: when the checking process cannot start (not the file's fault).
     """
     path = Path(path)
     if not path.exists():
@@ -2132,6 +2227,7 @@ __all__ = [
     "DEFAULT_BLOCK_EVENTS",
     "DEFAULT_CHUNK_EVENTS",
     "DEFAULT_COMPRESSION",
+    "DEFAULT_VERIFY_TIMEOUT_S",
     "DEFAULT_INDEX_US",
     "DSEC_SENSOR_SIZE",
     "FORMAT_NAME",

@@ -824,8 +824,8 @@ def _global_heap_loop(valid_bytes) -> bytes:
 
 def _blosc_without_parameters(valid_bytes) -> bytes:
     """A file that crashes the process reading it (SIGSEGV in hdf5plugin's Blosc filter, which
-    dereferences its parameters without checking their count): the first dataset's filter
-    pipeline message keeps the Blosc filter but lists 0 parameters."""
+    uses its parameters without checking their count): the first dataset's filter pipeline
+    message keeps the Blosc filter but lists 0 parameters."""
     data = bytearray(valid_bytes)
     name = data.find(b"blosc\x00")
     assert name > 0 and data[name - 2 : name] == b"\x07\x00"  # 7 parameters
@@ -833,29 +833,71 @@ def _blosc_without_parameters(valid_bytes) -> bytes:
     return bytes(data)
 
 
+def _blosc_chunk_out_of_bounds(valid_bytes, tmp_path) -> bytes:
+    """A file that crashes the process reading it (SIGSEGV in c-blosc's ``blosc_d``): a chunk
+    in the middle of ``/events/p`` whose Blosc header claims 1 GiB of compressed bytes and puts
+    its first block 16 MiB in (c-blosc checks the offset against the claimed size only)."""
+    path = tmp_path / "probe.h5"
+    path.write_bytes(valid_bytes)
+    with h5py.File(path, "r") as f:
+        ds = f["events/p"]
+        info = ds.id.get_chunk_info(ds.id.get_num_chunks() // 2)
+    path.unlink()
+    data = bytearray(valid_bytes)
+    at = info.byte_offset
+    assert data[at] == 2  # Blosc format version 2
+    data[at + 12 : at + 16] = (1 << 30).to_bytes(4, "little")  # compressed size
+    data[at + 16 : at + 20] = (1 << 24).to_bytes(4, "little")  # where block 0 starts
+    return bytes(data)
+
+
 def test_file_that_makes_libhdf5_loop_raises_value_error(tmp_path, valid_bytes):
     path = tmp_path / "loop.h5"
     path.write_bytes(_global_heap_loop(valid_bytes))
     start = time.monotonic()
-    with pytest.raises(ValueError, match="did not finish within 2 s") as exc:
+    with pytest.raises(ValueError, match="made no progress for 2 s") as exc:
         read_hdf5(path, verify_timeout_s=2)
     assert time.monotonic() - start < 20
     assert str(path) in str(exc.value)
+    assert "attribute 'format'" in str(exc.value)
     good = tmp_path / "good.h5"
     good.write_bytes(valid_bytes)
     with read_hdf5(good) as rec:  # a fresh checking process takes over
         assert rec.num_events > 0
 
 
-def test_file_that_crashes_libhdf5_raises_value_error(tmp_path, valid_bytes):
+@pytest.mark.parametrize("damage", ["filter without parameters", "chunk out of bounds"])
+def test_file_that_crashes_libhdf5_raises_value_error(tmp_path, valid_bytes, damage):
+    if damage == "filter without parameters":
+        data = _blosc_without_parameters(valid_bytes)
+    else:
+        data = _blosc_chunk_out_of_bounds(valid_bytes, tmp_path)
     path = tmp_path / "crash.h5"
-    path.write_bytes(_blosc_without_parameters(valid_bytes))
-    with pytest.raises(ValueError) as exc:
+    path.write_bytes(data)
+    with pytest.raises(ValueError, match="corrupt") as exc:
         _full_read(path)
     assert str(path) in str(exc.value)
     good = tmp_path / "good.h5"
     good.write_bytes(valid_bytes)
     _full_read(good)
+
+
+def test_unchanged_files_are_checked_once(tmp_path, valid_bytes, monkeypatch):
+    checked = []
+    monkeypatch.setattr(hdf5_module._VERIFIER, "_check", lambda path, t: checked.append(path))
+    path = tmp_path / "good.h5"
+    path.write_bytes(valid_bytes)
+    read_hdf5(path).close()
+    read_hdf5(path).close()
+    assert len(checked) == 2  # just written: a rewrite might keep its signature
+    monkeypatch.setattr(hdf5_module, "_VERIFY_SETTLED_S", 0.0)
+    read_hdf5(path).close()
+    read_hdf5(path).close()
+    assert len(checked) == 3
+    os.utime(path, ns=(10**18, 10**18))  # changed: checked again
+    read_hdf5(path).close()
+    read_hdf5(path).close()
+    assert len(checked) == 4
 
 
 def test_verify_false_skips_the_check(tmp_path, valid_bytes, monkeypatch):
@@ -886,7 +928,7 @@ def test_verify_false_skips_the_check(tmp_path, valid_bytes, monkeypatch):
         ("import json, sys, time\n"
          "print(json.dumps({'ready': 1}), flush=True)\n"
          "sys.stdin.readline()\n"
-         "time.sleep(60)\n", "did not finish within 0.5 s"),
+         "time.sleep(60)\n", "made no progress for 0.5 s"),
     ],
     ids=["no start", "crash", "hang"],
 )
