@@ -15,9 +15,10 @@ import argparse
 import csv
 import json
 import os
-import tempfile
 import time
 from pathlib import Path
+
+from spikefuse.cli.outputs import check_output, temp_beside
 
 HELP = "run the ego-motion filter, write per-epoch outputs (CSV, optional layer video)"
 
@@ -47,22 +48,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-epochs", type=int, default=None, help="stop after this many")
     parser.add_argument("--video-fps", type=float, default=30.0, help="video frame rate (30)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
-
-
-def _check_output(path: Path, overwrite: bool, suffixes: tuple[str, ...]) -> Path:
-    if path.suffix.lower() not in suffixes:
-        raise ValueError(f"{path}: expected a file ending in {' or '.join(suffixes)}")
-    if path.exists() and not overwrite:
-        raise ValueError(f"{path} exists; pass --overwrite to replace it")
-    if not path.parent.is_dir():
-        raise ValueError(f"{path}: the folder {path.parent} does not exist")
-    return path
-
-
-def _temp_beside(path: Path) -> Path:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.tmp-", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    return Path(tmp)
 
 
 def build_config(args: argparse.Namespace, sensor_size: tuple[int, int]):
@@ -109,10 +94,10 @@ def run(args: argparse.Namespace) -> int:
 
     src = Path(args.input)
     out_path = Path(args.out) if args.out else Path.cwd() / f"{src.stem}.filter.csv"
-    _check_output(out_path, args.overwrite, (".csv",))
+    check_output(out_path, args.overwrite, (".csv",))
     video_path = None
     if args.video is not None:
-        video_path = _check_output(Path(args.video), args.overwrite, (".mp4",))
+        video_path = check_output(Path(args.video), args.overwrite, (".mp4",))
         if video_path.resolve() == out_path.resolve():
             raise ValueError("--out and --video must be different files")
     if args.max_epochs is not None and args.max_epochs < 1:
@@ -126,8 +111,8 @@ def run(args: argparse.Namespace) -> int:
         filt = StreamingFilter(cfg, path=args.path, return_maps=video_path is not None)
         filt.warm_up()  # compile the kernels before timing (numba caches them on disk)
         _, v_source = velocity_source(rec)
-        tmp_csv = _temp_beside(out_path)
-        tmp_video = _temp_beside(video_path) if video_path is not None else None
+        tmp_csv = temp_beside(out_path)
+        tmp_video = temp_beside(video_path) if video_path is not None else None
         writer = None
         n = n_found = 0
         busy = 0.0
