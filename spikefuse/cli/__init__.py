@@ -17,6 +17,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("filter", "spikefuse.cli.filter_cmd", "run the ego-motion filter, write per-epoch outputs"),
     ("simulate", "spikefuse.cli.simulate_cmd", "simulate a predator–prey run to an HDF5 recording"),
     ("dataset", "spikefuse.cli.dataset_cmd", "simulate many runs with frame labels for training"),
+    ("detect", "spikefuse.cli.detect_cmd", "run a frame detector over a video, write drone boxes"),
     ("demo", "spikefuse.cli.demo_cmd", "the built-in end-to-end demo"),
 )
 

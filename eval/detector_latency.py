@@ -1,0 +1,254 @@
+"""Detector zoo latency table (the analogue of the paper's Fig. 11B): a script, not a test.
+
+Per model of :data:`spikefuse.detect.DETECTOR_NAMES` on one 640×512 RGB frame, eval mode,
+``torch.no_grad``, random (untrained) weights:
+
+- ``params``: parameter count (M).
+- ``GFLOPs``: counted by ``torch.utils.flop_counter.FlopCounterMode`` over one forward pass
+  (torch's convention: 2 FLOPs per multiply-accumulate; convolutions, matmuls and the other ops
+  torch has formulas for; NMS, RoIAlign and elementwise ops are not counted).
+- ``CPU ms``: median wall time of ``model([frame])`` over ``--repeats`` runs after
+  ``--warmup`` runs, with ``torch.get_num_threads()`` threads (printed).
+- Edge-FPGA estimate on a 16×16 systolic array with 256 kB SRAM (the paper's Zynq-7000
+  setting) at ``--clock-mhz`` (100 MHz): every ``Conv2d``/``Linear`` executed in the forward pass
+  (shapes recorded with forward hooks) is lowered to a GEMM ``M×K · K×N`` (``M`` output pixels
+  or rows, ``N`` output channels / features per group, ``K = kh·kw·C_in/groups``; a grouped
+  convolution is ``groups`` GEMMs).
+
+  - ``analytic ms``: output-stationary folds,
+    ``cycles = Σ ceil(M/16)·ceil(N/16)·(K + 3·16 − 2)`` (each fold streams ``K`` operands plus
+    the array's fill and drain), no memory stalls. Labelled *analytic*; it is not SCALE-Sim.
+  - ``SCALE-Sim ms``: the ``scalesim`` package (SCALE-Sim v3) run in GEMM mode on the same
+    layers, output-stationary dataflow, 16×16 array, SRAM 128 kB ifmap + 64 kB filter + 64 kB
+    ofmap = 256 kB, user interface bandwidth ``--scalesim-bandwidth`` words/cycle; its total
+    cycles (compute + stalls, ``COMPUTE_REPORT.csv``) summed over layers, each distinct GEMM
+    simulated once. SCALE-Sim builds cycle-level operand traces, so large models take long:
+    only ``--scalesim-models`` are simulated (default ``fcos_tiny``); ``-`` elsewhere.
+
+Backbone-only ops (pooling, activations, NMS, RoIAlign, post-processing) are not in either
+estimate. Usage::
+
+    python eval/detector_latency.py [--models fcos_tiny ssdlite320_mobilenet_v3_large]
+        [--repeats 5] [--threads 2] [--scalesim-models fcos_tiny]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+from torch import nn
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from spikefuse.detect import DETECTOR_NAMES, build_detector, count_parameters  # noqa: E402
+
+FRAME_W, FRAME_H = 640, 512
+ARRAY = 16
+SRAM_KB = {"ifmap": 128, "filter": 64, "ofmap": 64}  # 256 kB in all
+
+
+def gemm_layers(model: nn.Module, image: torch.Tensor) -> list[tuple[int, int, int, int]]:
+    """The ``(M, N, K, repeats)`` GEMMs of every Conv2d/Linear call in one forward pass."""
+    gemms: list[tuple[int, int, int, int]] = []
+
+    def conv_hook(mod: nn.Conv2d, inp, out):
+        n_img, c_out, h, w = out.shape
+        kh, kw = mod.kernel_size
+        g = mod.groups
+        gemms.append((n_img * h * w, c_out // g, kh * kw * (mod.in_channels // g), g))
+
+    def linear_hook(mod: nn.Linear, inp, out):
+        rows = inp[0].numel() // mod.in_features
+        gemms.append((rows, mod.out_features, mod.in_features, 1))
+
+    handles = []
+    for m in model.modules():
+        if isinstance(m, nn.Conv2d):
+            handles.append(m.register_forward_hook(conv_hook))
+        elif isinstance(m, nn.Linear):
+            handles.append(m.register_forward_hook(linear_hook))
+    try:
+        with torch.no_grad():
+            model([image])
+    finally:
+        for h in handles:
+            h.remove()
+    return gemms
+
+
+def analytic_cycles(gemms, array: int = ARRAY) -> int:
+    """Output-stationary fold count times (K + fill + drain), summed; no memory stalls."""
+    return sum(math.ceil(m / array) * math.ceil(n / array) * (k + 3 * array - 2) * g
+               for m, n, k, g in gemms)
+
+
+def count_flops(model: nn.Module, image: torch.Tensor) -> int:
+    from torch.utils.flop_counter import FlopCounterMode
+
+    counter = FlopCounterMode(display=False)
+    with torch.no_grad(), counter:
+        model([image])
+    return counter.get_total_flops()
+
+
+def cpu_latency_ms(model: nn.Module, image: torch.Tensor, repeats: int, warmup: int) -> float:
+    times = []
+    with torch.no_grad():
+        for _ in range(warmup):
+            model([image])
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            model([image])
+            times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
+_SCALESIM_CFG = """[general]
+run_name = spikefuse
+
+[architecture_presets]
+ArrayHeight : {array}
+ArrayWidth : {array}
+IfmapSramSzkB : {ifmap}
+FilterSramSzkB : {filter}
+OfmapSramSzkB : {ofmap}
+IfmapOffset : 0
+FilterOffset : 10000000
+OfmapOffset : 20000000
+Bandwidth : {bw}
+Dataflow : os
+ReadRequestBuffer : 32
+WriteRequestBuffer : 32
+
+[layout]
+IfmapCustomLayout : False
+IfmapSRAMBankBandwidth : 10
+IfmapSRAMBankNum : 10
+IfmapSRAMBankPort : 2
+FilterCustomLayout : False
+FilterSRAMBankBandwidth : 10
+FilterSRAMBankNum : 10
+FilterSRAMBankPort : 2
+
+[sparsity]
+SparsitySupport : false
+SparseRep : ellpack_block
+OptimizedMapping : false
+BlockSize : 8
+RandomNumberGeneratorSeed : 40
+
+[run_presets]
+InterfaceBandwidth : USER
+UseRamulatorTrace : False
+"""
+
+
+def scalesim_cycles(gemms, bandwidth: int, cache: dict) -> int:
+    """Total SCALE-Sim cycles of the GEMMs (each distinct shape simulated once, cached)."""
+    import contextlib
+    import io
+
+    from scalesim.scale_sim import scalesim
+
+    todo = sorted({(m, n, k) for m, n, k, _ in gemms} - set(cache))
+    if todo:
+        work = Path(tempfile.mkdtemp(prefix="scalesim-"))
+        try:
+            cfg = work / "zynq.cfg"
+            cfg.write_text(_SCALESIM_CFG.format(array=ARRAY, bw=bandwidth, **SRAM_KB))
+            topo = work / "layers.csv"
+            lines = ["Layer, M, N, K,"]
+            lines += [f"L{i}, {m}, {n}, {k}," for i, (m, n, k) in enumerate(todo)]
+            topo.write_text("\n".join(lines) + "\n")
+            layout = work / "layout.csv"  # required file; unused with custom layouts off
+            layout.write_text("Layer name,\n")
+            sim = scalesim(save_disk_space=True, verbose=False, config=str(cfg),
+                           topology=str(topo), layout=str(layout), input_type_gemm=True)
+            with contextlib.redirect_stdout(io.StringIO()):
+                sim.run_scale(top_path=str(work))
+            report = next(work.rglob("COMPUTE_REPORT.csv"))
+            rows = [r.split(",") for r in report.read_text().strip().splitlines()[1:]]
+            if len(rows) != len(todo):
+                raise RuntimeError(f"SCALE-Sim reported {len(rows)} layers for {len(todo)}")
+            for shape, row in zip(todo, rows, strict=True):
+                cache[shape] = int(float(row[1]))  # Total Cycles
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
+    return sum(cache[(m, n, k)] * g for m, n, k, g in gemms)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--models", nargs="+", default=list(DETECTOR_NAMES), choices=DETECTOR_NAMES)
+    p.add_argument("--repeats", type=int, default=5, help="timed runs per model (≥ 5)")
+    p.add_argument("--warmup", type=int, default=2, help="untimed runs first")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--clock-mhz", type=float, default=100.0, help="systolic array clock")
+    p.add_argument("--scalesim-models", nargs="*", default=["fcos_tiny"],
+                   help="models to simulate with SCALE-Sim (slow on big models); none: skip")
+    p.add_argument("--scalesim-bandwidth", type=int, default=10,
+                   help="SCALE-Sim interface bandwidth, words/cycle (10)")
+    args = p.parse_args(argv)
+    if args.repeats < 5:
+        p.error("--repeats must be ≥ 5")
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    try:
+        import scalesim  # noqa: F401
+
+        have_scalesim = True
+    except ImportError:
+        have_scalesim = False
+
+    torch.manual_seed(0)
+    image = torch.rand(3, FRAME_H, FRAME_W)
+    load = os.getloadavg()
+    print(f"frame {FRAME_W}×{FRAME_H}, torch {torch.__version__}, "
+          f"{torch.get_num_threads()} threads, load average {load[0]:.2f} {load[1]:.2f} "
+          f"{load[2]:.2f}, {args.repeats} repeats after {args.warmup} warm-up")
+    sim_note = "v3 (scalesim package), os dataflow" if have_scalesim else "not installed"
+    print(f"FLOPs: torch.utils.flop_counter.FlopCounterMode (2 per MAC); FPGA: {ARRAY}×{ARRAY} "
+          f"array, 256 kB SRAM, {args.clock_mhz:g} MHz; analytic = output-stationary folds, "
+          f"no stalls; SCALE-Sim {sim_note}")
+    header = (f"{'model':40s} {'params M':>9s} {'GFLOPs':>8s} {'CPU ms':>9s} {'GEMMs':>6s} "
+              f"{'analytic ms':>12s} {'SCALE-Sim ms':>13s} {'sim s':>6s}")
+    print(header)
+    print("-" * len(header))
+    cache: dict = {}
+    for name in args.models:
+        model = build_detector(name).eval()
+        params = count_parameters(model)
+        flops = count_flops(model, image)
+        cpu = cpu_latency_ms(model, image, args.repeats, args.warmup)
+        gemms = gemm_layers(model, image)
+        analytic = analytic_cycles(gemms) / (args.clock_mhz * 1e3)
+        sim_ms = sim_s = "-"
+        if have_scalesim and name in (args.scalesim_models or []):
+            t0 = time.perf_counter()
+            try:
+                cycles = scalesim_cycles(gemms, args.scalesim_bandwidth, cache)
+                sim_ms = f"{cycles / (args.clock_mhz * 1e3):.1f}"
+            except Exception as exc:  # e.g. scalesim 3.0.0 fails under numpy 2
+                print(f"# SCALE-Sim failed on {name}: {type(exc).__name__}: {exc}",
+                      file=sys.stderr)
+                sim_ms = "failed"
+            sim_s = f"{time.perf_counter() - t0:.0f}"
+        print(f"{name:40s} {params / 1e6:9.2f} {flops / 1e9:8.2f} {cpu:9.1f} "
+              f"{sum(g for *_, g in gemms):6d} {analytic:12.1f} {sim_ms:>13s} {sim_s:>6s}",
+              flush=True)
+        del model
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
