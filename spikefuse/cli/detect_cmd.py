@@ -20,11 +20,10 @@ from __future__ import annotations
 
 import argparse
 import csv
-import os
 import time
 from pathlib import Path
 
-from spikefuse.cli.outputs import check_output, temp_beside
+from spikefuse.cli.outputs import check_output, mp4_writer, staged_outputs
 
 HELP = "run a frame detector over a video, write per-frame drone boxes (CSV) and a video"
 
@@ -151,7 +150,6 @@ def run(args: argparse.Namespace) -> int:
     if args.threads is not None and args.threads < 1:
         raise ValueError("--threads must be ≥ 1")
 
-    import cv2
     import torch
 
     from spikefuse.detect import load_detector
@@ -163,50 +161,37 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     model = load_detector(args.model, ckpt).eval()
 
-    tmp_csv = temp_beside(out_path)
-    tmp_video = temp_beside(video_path) if video_path is not None else None
-    writer = None
     n = n_present = 0
     busy = 0.0
     start = time.perf_counter()
-    try:
-        if tmp_video is not None:
-            writer = cv2.VideoWriter(str(tmp_video), cv2.VideoWriter_fourcc(*"mp4v"),
-                                     float(info.fps), (info.width, info.height))
-            if not writer.isOpened():
-                raise ValueError(f"OpenCV cannot write the mp4 video {video_path}")
-        with tmp_csv.open("w", newline="") as fh, torch.no_grad():
-            table = csv.writer(fh)
-            table.writerow(CSV_COLUMNS)
-            for i, rgb in iter_video_frames(src, start_frame=args.start_frame,
-                                            max_frames=args.max_frames):
-                image = torch.from_numpy(rgb).permute(2, 0, 1).float().div_(255.0)
-                t0 = time.perf_counter()
-                output = model([image])[0]
-                busy += time.perf_counter() - t0
-                score, box = best_drone_box(output)
-                present = box is not None and score >= args.score_threshold
-                t_us = int(frame_times_us([i], info.fps)[0])
-                cells = ([f"{v:.2f}" for v in box] if present else ["", "", "", ""])
-                table.writerow([i, t_us, int(present), *cells,
-                                "" if math.isnan(score) else f"{score:.4f}"])
-                n += 1
-                n_present += present
-                if writer is not None:
-                    writer.write(_annotate(rgb, i, score, box, present))
+    with staged_outputs(out_path, video_path) as (tmp_csv, tmp_video):
+        writer = (None if tmp_video is None else
+                  mp4_writer(tmp_video, info.fps, (info.width, info.height), video_path))
+        try:
+            with tmp_csv.open("w", newline="") as fh, torch.no_grad():
+                table = csv.writer(fh)
+                table.writerow(CSV_COLUMNS)
+                for i, rgb in iter_video_frames(src, start_frame=args.start_frame,
+                                                max_frames=args.max_frames):
+                    image = torch.from_numpy(rgb).permute(2, 0, 1).float().div_(255.0)
+                    t0 = time.perf_counter()
+                    output = model([image])[0]
+                    busy += time.perf_counter() - t0
+                    score, box = best_drone_box(output)
+                    present = box is not None and score >= args.score_threshold
+                    t_us = int(frame_times_us([i], info.fps)[0])
+                    cells = ([f"{v:.2f}" for v in box] if present else ["", "", "", ""])
+                    table.writerow([i, t_us, int(present), *cells,
+                                    "" if math.isnan(score) else f"{score:.4f}"])
+                    n += 1
+                    n_present += present
+                    if writer is not None:
+                        writer.write(_annotate(rgb, i, score, box, present))
+        finally:
+            if writer is not None:
+                writer.release()
         if n == 0:
             raise ValueError(f"{src}: no frame decodes at or after frame {args.start_frame}")
-        if writer is not None:
-            writer.release()
-            writer = None
-            os.replace(tmp_video, video_path)
-        os.replace(tmp_csv, out_path)
-    finally:
-        if writer is not None:
-            writer.release()
-        for tmp in (tmp_csv, tmp_video):
-            if tmp is not None and tmp.exists():
-                tmp.unlink()
     wall = time.perf_counter() - start
     fps = n / busy if busy > 0 else float("nan")
     print(f"{src.name}: {n} frames, drone present (score ≥ {args.score_threshold}) in "

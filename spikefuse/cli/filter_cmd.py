@@ -14,11 +14,10 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import os
 import time
 from pathlib import Path
 
-from spikefuse.cli.outputs import check_output, temp_beside
+from spikefuse.cli.outputs import check_output, mp4_writer, staged_outputs
 
 HELP = "run the ego-motion filter, write per-epoch outputs (CSV, optional layer video)"
 
@@ -111,52 +110,39 @@ def run(args: argparse.Namespace) -> int:
         filt = StreamingFilter(cfg, path=args.path, return_maps=video_path is not None)
         filt.warm_up()  # compile the kernels before timing (numba caches them on disk)
         _, v_source = velocity_source(rec)
-        tmp_csv = temp_beside(out_path)
-        tmp_video = temp_beside(video_path) if video_path is not None else None
-        writer = None
         n = n_found = 0
         busy = 0.0
         start = time.perf_counter()
-        try:
+        with staged_outputs(out_path, video_path) as (tmp_csv, tmp_video):
+            writer = None
             if tmp_video is not None:
-                import cv2
-
                 from spikefuse.snn.viz import layers_panel
 
                 probe = layers_panel(np.zeros(0, dtype=EVENT_DTYPE), filt.end_epoch(), cfg)
-                writer = cv2.VideoWriter(str(tmp_video), cv2.VideoWriter_fourcc(*"mp4v"),
-                                         float(args.video_fps), (probe.shape[1], probe.shape[0]))
-                if not writer.isOpened():
-                    raise ValueError(f"OpenCV cannot write the mp4 video {video_path}")
-            with tmp_csv.open("w", newline="") as fh:
-                table = csv.writer(fh)
-                table.writerow(["t_end_us", "x", "y", "found", "n_s3", "v_h", "v_v"])
-                for ep, v_h, v_v, depth in epoch_inputs(rec, cfg.epoch_us):
-                    t0 = time.perf_counter()
-                    filt.push(ep.events)
-                    res = filt.end_epoch(v_h, v_v, depth)
-                    busy += time.perf_counter() - t0
-                    n += 1
-                    n_found += bool(res.found)
-                    table.writerow([ep.t_end_us, repr(float(res.position[0])),
-                                    repr(float(res.position[1])), int(bool(res.found)),
-                                    int(res.row_hist.sum()), repr(v_h), repr(v_v)])
-                    if writer is not None:
-                        frame = layers_panel(ep.events, res, cfg, ep.t_end_us)
-                        writer.write(frame[:, :, ::-1].copy())
-                    if args.max_epochs is not None and n >= args.max_epochs:
-                        break
-            if writer is not None:
-                writer.release()
-                writer = None
-                os.replace(tmp_video, video_path)
-            os.replace(tmp_csv, out_path)
-        finally:
-            if writer is not None:
-                writer.release()
-            for tmp in (tmp_csv, tmp_video):
-                if tmp is not None and tmp.exists():
-                    tmp.unlink()
+                writer = mp4_writer(tmp_video, args.video_fps, (probe.shape[1], probe.shape[0]),
+                                    video_path)
+            try:
+                with tmp_csv.open("w", newline="") as fh:
+                    table = csv.writer(fh)
+                    table.writerow(["t_end_us", "x", "y", "found", "n_s3", "v_h", "v_v"])
+                    for ep, v_h, v_v, depth in epoch_inputs(rec, cfg.epoch_us):
+                        t0 = time.perf_counter()
+                        filt.push(ep.events)
+                        res = filt.end_epoch(v_h, v_v, depth)
+                        busy += time.perf_counter() - t0
+                        n += 1
+                        n_found += bool(res.found)
+                        table.writerow([ep.t_end_us, repr(float(res.position[0])),
+                                        repr(float(res.position[1])), int(bool(res.found)),
+                                        int(res.row_hist.sum()), repr(v_h), repr(v_v)])
+                        if writer is not None:
+                            frame = layers_panel(ep.events, res, cfg, ep.t_end_us)
+                            writer.write(frame[:, :, ::-1].copy())
+                        if args.max_epochs is not None and n >= args.max_epochs:
+                            break
+            finally:
+                if writer is not None:
+                    writer.release()
         wall = time.perf_counter() - start
     rate = n / busy if busy > 0 else float("nan")
     frac = n_found / n if n else float("nan")

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 
@@ -39,3 +41,41 @@ def temp_beside(path: Path) -> Path:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.tmp-", suffix=path.suffix, dir=path.parent)
     os.close(fd)
     return Path(tmp)
+
+
+@contextmanager
+def staged_outputs(*paths: Path | None) -> Iterator[list[Path | None]]:
+    """Temporary files beside each output (``None`` stays ``None``), renamed into place when the
+    block ends normally and deleted when it raises, so no half file is left under a final name.
+
+    Args:
+        *paths: final output paths, or ``None`` for outputs not asked for.
+
+    Yields:
+        The temporary paths, in the same order.
+    """
+    temps = [None if p is None else temp_beside(Path(p)) for p in paths]
+    try:
+        yield temps
+        for tmp, final in zip(temps, paths, strict=True):
+            if tmp is not None:
+                os.replace(tmp, final)
+    finally:
+        for tmp in temps:
+            if tmp is not None and tmp.exists():
+                tmp.unlink()
+
+
+def mp4_writer(path: Path, fps: float, size_wh: tuple[int, int], name: Path | None = None):
+    """An OpenCV mp4v ``VideoWriter`` for ``path`` (frames BGR uint8 of ``size_wh`` = (W, H) px).
+
+    Raises:
+        ValueError: when OpenCV cannot open it (``name`` is the path named in the message).
+    """
+    import cv2
+
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), float(fps),
+                             (int(size_wh[0]), int(size_wh[1])))
+    if not writer.isOpened():
+        raise ValueError(f"OpenCV cannot write the mp4 video {name or path}")
+    return writer
