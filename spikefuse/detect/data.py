@@ -207,6 +207,52 @@ def split_videos(
     return {s: sorted(v, key=lambda e: e.key) for s, v in out.items()}
 
 
+def random_crop(img: torch.Tensor, boxes: np.ndarray, size: tuple[int, int],
+                object_prob: float, rng: np.random.Generator,
+                focus: np.ndarray | None = None) -> tuple[torch.Tensor, np.ndarray]:
+    """A random ``size = (width, height)`` crop of an image and its boxes.
+
+    Args:
+        img: ``(C, H, W)`` image; when smaller than the crop it is zero-padded at the
+            bottom/right first.
+        boxes: ``(N, 4)`` xyxy boxes in px (N is 0 or 1 here).
+        size: crop ``(width, height)`` in px.
+        object_prob: probability of a crop holding the whole focus box (when it fits).
+        rng: the random generator.
+        focus: xyxy box the crop should hold with ``object_prob``; ``None``: the first box.
+            (For a no-drone frame, the labelled bird or airplane: a hard negative.)
+
+    Returns:
+        The crop ``(C, height, width)`` and its boxes, shifted, clipped, and dropped when less
+        than half of a box's area stays inside.
+    """
+    cw, ch = size
+    _, h, w = img.shape
+    if h < ch or w < cw:
+        img = torch.nn.functional.pad(img, (0, max(0, cw - w), 0, max(0, ch - h)))
+        _, h, w = img.shape
+    x0 = int(rng.integers(0, w - cw + 1))
+    y0 = int(rng.integers(0, h - ch + 1))
+    if focus is None and len(boxes):
+        focus = boxes[0]
+    if focus is not None and np.all(np.isfinite(focus)) and rng.random() < object_prob:
+        bx0, by0, bx1, by1 = focus
+        if bx1 - bx0 <= cw and by1 - by0 <= ch:
+            lo_x, hi_x = max(0, int(np.ceil(bx1)) - cw), min(w - cw, int(bx0))
+            lo_y, hi_y = max(0, int(np.ceil(by1)) - ch), min(h - ch, int(by0))
+            if lo_x <= hi_x and lo_y <= hi_y:
+                x0 = int(rng.integers(lo_x, hi_x + 1))
+                y0 = int(rng.integers(lo_y, hi_y + 1))
+    crop = img[:, y0:y0 + ch, x0:x0 + cw]
+    if not len(boxes):
+        return crop, boxes
+    shifted = boxes - np.array([x0, y0, x0, y0], dtype=float)
+    clipped = np.clip(shifted, 0, [cw, ch, cw, ch])
+    area = np.prod(np.maximum(shifted[:, 2:] - shifted[:, :2], 1e-9), axis=1)
+    kept = np.prod(np.maximum(clipped[:, 2:] - clipped[:, :2], 0), axis=1)
+    return crop, clipped[kept >= 0.5 * area]
+
+
 class DroneFrameDataset(Dataset):
     """Frames with drone boxes from videos in the drone-videos layout (see the module notes).
 
@@ -222,6 +268,13 @@ class DroneFrameDataset(Dataset):
         hflip_prob: probability of a horizontal flip.
         brightness: brightness jitter amplitude ``b`` (added, in ``[0, 1]`` units).
         contrast: contrast jitter amplitude ``c`` (factor ``U(1 − c, 1 + c)``).
+        crop_size: ``(width, height)`` of a random crop taken when augmenting (after
+            ``resize``), or ``None`` for whole frames. Crops make CPU training several times
+            cheaper; a fully convolutional detector still runs on whole frames at inference.
+        crop_object_prob: probability that a crop contains the whole drone box (when there is
+            one and it fits), or on a no-drone frame the labelled object (bird, airplane,
+            helicopter: hard negatives); otherwise the crop is placed uniformly at random (its
+            box, if any, is clipped and dropped when under half of it stays inside).
         seed: augmentation seed (per item: ``(seed, epoch, index)``).
         max_open_videos: videos kept open at once.
         frame_cache: decoded frames cached per open video.
@@ -242,6 +295,8 @@ class DroneFrameDataset(Dataset):
         hflip_prob: float = 0.5,
         brightness: float = 0.2,
         contrast: float = 0.2,
+        crop_size: tuple[int, int] | None = None,
+        crop_object_prob: float = 0.7,
         seed: int = 0,
         max_open_videos: int = 4,
         frame_cache: int = 4,
@@ -255,6 +310,12 @@ class DroneFrameDataset(Dataset):
                 raise ValueError(f"resize must be (width, height) > 0; got {resize!r}")
         if not 0.0 <= hflip_prob <= 1.0 or brightness < 0 or not 0 <= contrast < 1:
             raise ValueError("hflip_prob must be in [0, 1], brightness ≥ 0, contrast in [0, 1)")
+        if crop_size is not None:
+            crop_size = tuple(int(v) for v in crop_size)
+            if len(crop_size) != 2 or min(crop_size) < 1:
+                raise ValueError(f"crop_size must be (width, height) > 0; got {crop_size!r}")
+        if not 0.0 <= crop_object_prob <= 1.0:
+            raise ValueError(f"crop_object_prob must be in [0, 1]; got {crop_object_prob!r}")
         if int(max_open_videos) < 1:
             raise ValueError(f"max_open_videos must be ≥ 1; got {max_open_videos!r}")
         self.resize = resize
@@ -262,6 +323,8 @@ class DroneFrameDataset(Dataset):
         self.hflip_prob = float(hflip_prob)
         self.brightness = float(brightness)
         self.contrast = float(contrast)
+        self.crop_size = crop_size
+        self.crop_object_prob = float(crop_object_prob)
         self.seed = int(seed)
         self.epoch = 0
         self.max_open_videos = int(max_open_videos)
@@ -269,6 +332,7 @@ class DroneFrameDataset(Dataset):
         self.videos: list[VideoEntry] = []
         self._paths: list[Path] = []
         self._boxes: list[np.ndarray] = []  # per video: (labelled, 4) xyxy, NaN = no drone box
+        self._objects: list[np.ndarray] = []  # per video: the labelled object's box (any class)
         items: list[tuple[int, int]] = []
         for entry in videos:
             negative = not entry.info.is_drone
@@ -277,10 +341,9 @@ class DroneFrameDataset(Dataset):
             paths = drone_video_paths(entry.root, entry.info)
             table = read_drone_label_table(paths.labels)
             n = min(table.labelled_frames, entry.info.labelled_frames or table.labelled_frames)
-            xyxy = np.full((n, 4), np.nan)
-            if not negative:
-                b = table.box[:n]
-                xyxy = np.concatenate([b[:, :2], b[:, :2] + b[:, 2:]], axis=1)
+            b = table.box[:n]
+            objects = np.concatenate([b[:, :2], b[:, :2] + b[:, 2:]], axis=1)
+            xyxy = np.full((n, 4), np.nan) if negative else objects
             frames = np.arange(int(frame_offset), n, int(frame_stride))
             if not include_absent and not negative:
                 frames = frames[table.present[frames]]
@@ -290,6 +353,7 @@ class DroneFrameDataset(Dataset):
             self.videos.append(entry)
             self._paths.append(paths.video)
             self._boxes.append(xyxy)
+            self._objects.append(objects)
             items += [(v, int(f)) for f in frames]
         self.items = np.asarray(items, dtype=np.int64).reshape(-1, 2)
         self._open: OrderedDict[int, VideoFrames] = OrderedDict()
@@ -335,6 +399,7 @@ class DroneFrameDataset(Dataset):
         h0, w0 = rgb.shape[:2]
         box = self._boxes[v][f]
         boxes = box[None, :].copy() if np.isfinite(box[0]) else np.zeros((0, 4))
+        focus = self._objects[v][f].copy()
         sx = sy = 1.0
         if self.resize is not None and self.resize != (w0, h0):
             w1, h1 = self.resize
@@ -342,17 +407,22 @@ class DroneFrameDataset(Dataset):
             interp = cv2.INTER_AREA if sx * sy < 1 else cv2.INTER_LINEAR
             rgb = cv2.resize(rgb, (w1, h1), interpolation=interp)
             boxes = boxes * np.array([sx, sy, sx, sy])
+            focus = focus * np.array([sx, sy, sx, sy])
         img = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float().div_(255.0)
         if self.augment:
             rng = np.random.default_rng([self.seed, self.epoch, index])
             if rng.random() < self.hflip_prob:
                 img = img.flip(-1)
                 w = img.shape[-1]
+                focus = np.array([w - focus[2], focus[1], w - focus[0], focus[3]])
                 boxes = np.stack([w - boxes[:, 2], boxes[:, 1], w - boxes[:, 0], boxes[:, 3]],
                                  axis=1) if len(boxes) else boxes
             c = rng.uniform(1 - self.contrast, 1 + self.contrast)
             b = rng.uniform(-self.brightness, self.brightness)
             img = ((img - img.mean()) * c + img.mean() + b).clamp_(0.0, 1.0)
+            if self.crop_size is not None:
+                img, boxes = random_crop(img, boxes, self.crop_size, self.crop_object_prob, rng,
+                                         focus=focus)
         h, w = img.shape[-2:]
         if len(boxes):
             boxes = np.clip(boxes, 0, [w, h, w, h])
@@ -446,6 +516,9 @@ class DroneVideoDataModule(L.LightningDataModule):
         hflip_prob: flip probability.
         brightness: brightness jitter amplitude.
         contrast: contrast jitter amplitude.
+        crop_size: ``(width, height)`` random training crops (``None``: whole frames); see
+            :class:`DroneFrameDataset`.
+        crop_object_prob: probability that a training crop holds the drone.
         max_videos_per_split: keep at most this many videos per split (evenly spread over the
             sorted list), for quick runs; ``None`` for all.
         shuffle_chunk: run length of :class:`ChunkShuffleSampler` for training.
@@ -470,6 +543,8 @@ class DroneVideoDataModule(L.LightningDataModule):
         hflip_prob: float = 0.5,
         brightness: float = 0.2,
         contrast: float = 0.2,
+        crop_size: tuple[int, int] | None = None,
+        crop_object_prob: float = 0.7,
         max_videos_per_split: int | None = None,
         shuffle_chunk: int = 8,
         seed: int = 0,
@@ -485,7 +560,16 @@ class DroneVideoDataModule(L.LightningDataModule):
         if self.splits is None:
             hp = self.hparams
             entries = list_videos(hp.root, hp.classes)
-            splits = split_videos(entries, hp.val_fraction, hp.test_fraction, hp.split_seed)
+            # each root is split on its own, so a root's split does not change when other
+            # roots (e.g. sim datasets) are added: validating on the real videos alone never
+            # sees a video that a real+sim training run trained on
+            splits: dict[str, list[VideoEntry]] = {"train": [], "val": [], "test": []}
+            for root in dict.fromkeys(e.root for e in entries):
+                part = split_videos([e for e in entries if e.root == root], hp.val_fraction,
+                                    hp.test_fraction, hp.split_seed)
+                for k in splits:
+                    splits[k] += part[k]
+            splits = {k: sorted(v, key=lambda e: e.key) for k, v in splits.items()}
             if hp.max_videos_per_split is not None:
                 m = int(hp.max_videos_per_split)
                 for k, v in splits.items():
@@ -506,6 +590,8 @@ class DroneVideoDataModule(L.LightningDataModule):
                 include_absent=hp.include_absent, include_negatives=hp.include_negatives,
                 resize=hp.resize, augment=hp.augment and train, hflip_prob=hp.hflip_prob,
                 brightness=hp.brightness, contrast=hp.contrast, seed=hp.seed,
+                crop_size=hp.crop_size if train else None,
+                crop_object_prob=hp.crop_object_prob,
             )
         return self.datasets[split]
 
@@ -548,4 +634,5 @@ class DroneVideoDataModule(L.LightningDataModule):
 
 __all__ = ["DISTANCE_BINS", "DRONE_LABEL", "SHARED_DATA_ENV", "ChunkShuffleSampler",
            "DroneFrameDataset", "DroneVideoDataModule", "VideoEntry", "collate_detection",
-           "default_drone_videos_root", "list_videos", "resolve_data_root", "split_videos"]
+           "default_drone_videos_root", "list_videos", "random_crop", "resolve_data_root",
+           "split_videos"]

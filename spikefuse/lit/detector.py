@@ -134,6 +134,10 @@ class DetectorModule(L.LightningModule):
         score_threshold: top score at or above which a frame is called "drone".
         centre_radius_px: centre accuracy radius in original px.
         compute_map: compute COCO mAP@0.5 (needs torchmetrics and pycocotools).
+        train_at_input_size: in training, feed images to the model at their own size (the
+            transform still normalizes) instead of rescaling them to ``image_min_size``; use it
+            with the data module's random crops so a crop is not blown up to a full frame.
+            Evaluation always uses the model's resize.
     """
 
     def __init__(
@@ -152,10 +156,13 @@ class DetectorModule(L.LightningModule):
         score_threshold: float = 0.5,
         centre_radius_px: float = 50.0,
         compute_map: bool = True,
+        train_at_input_size: bool = False,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
         self.model = build_detector(name, num_classes=num_classes, **self._build_kwargs())
+        # torchvision's GeneralizedRCNNTransform skips its resize in training when this is set
+        self.model.transform._skip_resize = bool(train_at_input_size)
         self.frame_metrics = {s: DroneFrameMetrics(centre_radius_px, score_threshold)
                               for s in ("val", "test")}
         self.map_metrics: dict[str, Any] = {}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -212,3 +213,72 @@ def test_real_negatives_and_split(drone_videos):
         assert t["boxes"].shape == (0, 4) and bool(t["negative"])
         assert int(t["distance_bin"]) == DISTANCE_BINS.index(bird[0].info.distance_bin)
     assert len(ds) == len(np.arange(0, bird[0].info.labelled_frames, 100))
+
+
+def test_random_crop_keeps_object_and_shifts_box():
+    from spikefuse.detect.data import random_crop
+    rng = np.random.default_rng(0)
+    img = torch.arange(3 * 100 * 120, dtype=torch.float32).reshape(3, 100, 120)
+    box = np.array([[50.0, 40.0, 70.0, 55.0]])
+    for _ in range(50):
+        crop, b = random_crop(img, box, (40, 30), 1.0, rng)
+        assert crop.shape == (3, 30, 40)
+        assert b.shape == (1, 4)
+        # the crop's pixel at the shifted box corner is the image's pixel at the box corner
+        x0 = int(box[0, 0] - b[0, 0])
+        y0 = int(box[0, 1] - b[0, 1])
+        assert torch.equal(crop, img[:, y0:y0 + 30, x0:x0 + 40])
+        np.testing.assert_allclose(b[0, 2:] - b[0, :2], [20.0, 15.0])
+
+
+def test_random_crop_drops_mostly_outside_box_and_pads_small_images():
+    from spikefuse.detect.data import random_crop
+    rng = np.random.default_rng(1)
+    img = torch.ones(3, 20, 20)
+    crop, b = random_crop(img, np.zeros((0, 4)), (32, 24), 0.7, rng)
+    assert crop.shape == (3, 24, 32) and b.shape == (0, 4)
+    assert float(crop[:, 20:, :].abs().sum()) == 0.0  # zero padding below the image
+    big = torch.zeros(3, 200, 200)
+    seen_empty = seen_box = False
+    for _ in range(200):
+        _, b = random_crop(big, np.array([[0.0, 0.0, 20.0, 20.0]]), (50, 50), 0.0, rng)
+        if len(b):
+            seen_box = True
+            area = np.prod(b[0, 2:] - b[0, :2])
+            assert area >= 0.5 * 400 - 1e-9
+        else:
+            seen_empty = True
+    assert seen_empty and seen_box
+
+
+def test_dataset_rejects_bad_crop_settings(drone_videos):
+    from spikefuse.detect.data import DroneFrameDataset, list_videos
+    entries = list_videos(drone_videos)[:1]
+    with pytest.raises(ValueError, match="crop_size"):
+        DroneFrameDataset(entries, crop_size=(0, 10))
+    with pytest.raises(ValueError, match="crop_object_prob"):
+        DroneFrameDataset(entries, crop_object_prob=1.5)
+
+
+def test_root_split_is_unchanged_by_other_roots(tmp_path):
+    real = make_tiny_layout(tmp_path / "real")
+    other = make_tiny_layout(tmp_path / "other")
+    alone = DroneVideoDataModule(root=str(real), val_fraction=0.5)
+    both = DroneVideoDataModule(root=[str(real), str(other)], val_fraction=0.5)
+    for split in ("train", "val"):
+        keys = {e.key for e in alone._split()[split]}
+        assert keys == {e.key for e in both._split()[split] if Path(e.root) == Path(real)}
+    assert {Path(e.root) for e in both._split()["val"]} == {Path(real), Path(other)}
+
+
+def test_training_crops_reach_the_loader(tiny_root):
+    dm = DroneVideoDataModule(root=str(tiny_root), batch_size=2, val_fraction=0.5,
+                              crop_size=(32, 24), crop_object_prob=1.0)
+    dm.setup("fit")
+    images, targets = next(iter(dm.train_dataloader()))
+    assert all(img.shape == (3, 24, 32) for img in images)
+    for t in targets:
+        b = t["boxes"]
+        assert b.shape[0] <= 1 and bool((b[:, 2:] <= torch.tensor([32.0, 24.0])).all())
+    val_images, _ = next(iter(dm.val_dataloader()))
+    assert val_images[0].shape[-2:] == (TINY_SIZE[1], TINY_SIZE[0])  # whole frames

@@ -1,0 +1,154 @@
+"""Algorithm 2's branches on hand-built sequences."""
+
+from __future__ import annotations
+
+import math
+import pickle
+
+import pytest
+
+from spikefuse.fusion import (
+    SOURCE_ANCHOR,
+    SOURCE_NONE,
+    SOURCE_SNN,
+    CnnResult,
+    FusionConfig,
+    FusionState,
+    FusionTracker,
+    fusion_step,
+    within,
+)
+
+
+def _hit(x: float, y: float, t: int = 0, area: float = 20.0) -> CnnResult:
+    s = math.sqrt(area)
+    return CnnResult(t, t, True, (x, y), (x - s / 2, y - s / 2, x + s / 2, y + s / 2), 0.9)
+
+
+MISS = CnnResult(0, 0, False)
+
+
+def test_within_is_inclusive_and_squared():
+    assert within((0.0, 0.0), (3.0, 4.0), 5.0)
+    assert not within((0.0, 0.0), (3.0, 4.0), 4.999)
+
+
+def test_suspicion_rises_with_consistent_outputs_and_releases_the_snn_above_threshold():
+    tr = FusionTracker(FusionConfig(suspicion_threshold=2, snn_radius_px=10.0))
+    outs = [tr.step(True, (100.0 + i, 50.0), i) for i in range(5)]
+    # first output has no predecessor: suspicion stays 0 (falls, floored)
+    assert [o.suspicion for o in outs] == [0, 1, 2, 3, 4]
+    assert [o.found for o in outs] == [False, False, False, True, True]
+    assert outs[3].source == SOURCE_SNN and outs[3].position == (103.0, 50.0)
+    # the on-demand trigger fires once, when 2 → 3 crosses the threshold
+    assert [o.request_cnn for o in outs] == [False, False, False, True, False]
+    assert all(math.isnan(v) for v in outs[0].position)
+
+
+def test_suspicion_falls_on_jumps_and_missing_outputs_not_below_zero():
+    tr = FusionTracker(FusionConfig(suspicion_threshold=6, snn_radius_px=10.0))
+    for i in range(4):
+        tr.step(True, (10.0, 10.0), i)
+    assert tr.state.suspicion == 3
+    assert tr.step(True, (200.0, 10.0), 4).suspicion == 2  # a jump
+    assert tr.step(True, (200.0, 15.0), 5).suspicion == 3  # consistent with the jump
+    assert tr.step(False, (0.0, 0.0), 6).suspicion == 2  # nothing found
+    assert tr.step(True, (200.0, 15.0), 7).suspicion == 1  # predecessor missing
+    for i in range(5):
+        tr.step(False, (0.0, 0.0), 8 + i)
+    assert tr.state.suspicion == 0 and tr.state.prev_snn is None
+
+
+def test_suspicion_cap():
+    tr = FusionTracker(FusionConfig(suspicion_threshold=2, suspicion_max=4))
+    for i in range(10):
+        out = tr.step(True, (5.0, 5.0), i)
+    assert out.suspicion == 4
+
+
+def test_cnn_confirm_then_snn_moves_anchor_and_inconsistent_is_replaced():
+    cfg = FusionConfig(suspicion_threshold=6, anchor_radius_px=20.0, snn_radius_px=20.0)
+    tr = FusionTracker(cfg)
+    out = tr.step(True, (105.0, 100.0), 10, [_hit(100.0, 100.0)])
+    assert out.found and out.source == SOURCE_SNN and out.position == (105.0, 100.0)
+    assert out.snn_consistent and tr.state.anchor == (105.0, 100.0)  # followed
+    assert tr.state.anchor_t_us == 10
+    # inconsistent SNN output: the anchor replaces it, and does not move
+    out = tr.step(True, (300.0, 300.0), 11)
+    assert out.found and out.source == SOURCE_ANCHOR and out.position == (105.0, 100.0)
+    assert not out.snn_consistent and tr.state.anchor == (105.0, 100.0)
+    # a missing SNN output is replaced too
+    out = tr.step(False, (0.0, 0.0), 12)
+    assert out.source == SOURCE_ANCHOR and out.position == (105.0, 100.0)
+
+
+def test_pseudocode_variant_outputs_the_anchor_and_none_variant_gives_nothing():
+    cfg = FusionConfig(consistent_output="anchor", anchor_follows_snn=False,
+                       inconsistent_output="none", anchor_radius_px=20.0)
+    tr = FusionTracker(cfg)
+    out = tr.step(True, (110.0, 100.0), 0, [_hit(100.0, 100.0)])
+    assert out.source == SOURCE_ANCHOR and out.position == (100.0, 100.0)
+    assert tr.state.anchor == (100.0, 100.0)
+    out = tr.step(True, (400.0, 100.0), 1)
+    assert not out.found and out.source == SOURCE_NONE
+
+
+def test_cnn_miss_drops_the_anchor_unless_configured():
+    tr = FusionTracker(FusionConfig(suspicion_threshold=6))
+    tr.step(True, (100.0, 100.0), 0, [_hit(100.0, 100.0)])
+    assert tr.state.anchor is not None
+    out = tr.step(True, (100.0, 100.0), 1, [MISS])
+    assert tr.state.anchor is None
+    assert not out.found  # suspicion 1 ≤ 6, no anchor
+    keep = FusionTracker(FusionConfig(miss_drops_anchor=False))
+    keep.step(True, (100.0, 100.0), 0, [_hit(100.0, 100.0)])
+    keep.step(True, (100.0, 100.0), 1, [MISS])
+    assert keep.state.anchor == (100.0, 100.0)
+
+
+def test_results_apply_in_order_and_anchor_ages_out():
+    tr = FusionTracker(FusionConfig(anchor_max_age_us=1000, anchor_follows_snn=False))
+    tr.step(False, (0.0, 0.0), 100, [MISS, _hit(50.0, 60.0, t=100, area=400.0)])
+    assert tr.state.anchor == (50.0, 60.0) and tr.state.anchor_area_px2 == pytest.approx(400.0)
+    tr.step(False, (0.0, 0.0), 100, [_hit(50.0, 60.0, t=100), MISS])
+    assert tr.state.anchor is None
+    tr.step(False, (0.0, 0.0), 200, [_hit(50.0, 60.0, t=200)])
+    assert tr.step(False, (0.0, 0.0), 1200).source == SOURCE_ANCHOR  # age 1000: kept
+    assert tr.step(False, (0.0, 0.0), 1201).source == SOURCE_NONE  # too old: dropped
+    assert tr.state.anchor is None
+
+
+def test_no_request_while_anchored_and_suspicion_frozen_when_configured():
+    cfg = FusionConfig(suspicion_threshold=1, suspicion_with_anchor=False)
+    tr = FusionTracker(cfg)
+    tr.step(True, (10.0, 10.0), 0, [_hit(10.0, 10.0)])
+    outs = [tr.step(True, (10.0, 10.0), i) for i in range(1, 5)]
+    assert all(o.suspicion == 0 and not o.request_cnn for o in outs)
+
+
+def test_step_is_pure_and_tracker_pickles():
+    cfg = FusionConfig()
+    s0 = FusionState()
+    a = fusion_step(s0, True, (1.0, 2.0), 0, cfg)
+    b = fusion_step(s0, True, (1.0, 2.0), 0, cfg)
+    assert repr(a) == repr(b) and s0 == FusionState()
+    tr = FusionTracker(cfg)
+    tr.step(True, (1.0, 2.0), 0)
+    clone = pickle.loads(pickle.dumps(tr))
+    assert clone.state == tr.state and clone.config == cfg
+    tr.reset()
+    assert tr.state == FusionState()
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"snn_radius_px": 0.0}, "snn_radius_px"),
+    ({"anchor_radius_px": float("nan")}, "anchor_radius_px"),
+    ({"suspicion_threshold": -1}, "suspicion_threshold"),
+    ({"suspicion_threshold": 6, "suspicion_max": 6}, "suspicion_max"),
+    ({"consistent_output": "cnn"}, "consistent_output"),
+    ({"inconsistent_output": "snn"}, "inconsistent_output"),
+    ({"anchor_max_age_us": 0}, "anchor_max_age_us"),
+])
+def test_config_rejects_bad_settings(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        FusionConfig(**kwargs)
