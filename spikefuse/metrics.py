@@ -96,3 +96,147 @@ def score_outputs(
         throughput_hz=n_claimed / (duration_us * 1e-6) if duration_us > 0 else float("nan"),
         radius_px=float(radius_px),
     )
+
+
+def tracking_accuracy(
+    t_us: np.ndarray,
+    position: np.ndarray,
+    found: np.ndarray,
+    truth: GroundTruth,
+    radius_px: float = 50.0,
+    tick_us: int = 1000,
+    start_us: int | None = None,
+    end_us: int | None = None,
+) -> float:
+    """Fraction of time ticks, while the target is visible, at which the latest available output
+    claims the target within ``radius_px`` of its true centre (what a controller feels).
+
+    Ticks are ``start_us, start_us + tick_us, …`` below ``end_us`` (default: the truth's
+    labelled span); a tick before any output, or whose latest output does not claim the target,
+    is a miss.
+
+    Args:
+        t_us: availability times, non-decreasing, µs, ``(N,)``.
+        position: ``(x, y)`` px per output, ``(N, 2)``.
+        found: per output, ``(N,)``.
+        truth: the ground truth (sampled and held at each tick).
+        radius_px: hit radius, px.
+        tick_us: tick spacing, µs.
+        start_us: first tick; default the truth's first time.
+        end_us: end of the ticks (exclusive); default the truth's labelled end (its last time
+            plus one tick when it has no explicit end).
+
+    Returns:
+        The fraction, or NaN when the target is never visible at a tick.
+
+    Raises:
+        ValueError: on mismatched shapes, decreasing times or non-positive tick/radius.
+    """
+    t = np.asarray(t_us, dtype=np.int64)
+    pos = np.asarray(position, dtype=np.float64).reshape(-1, 2)
+    claimed = np.asarray(found, dtype=bool)
+    if not (t.ndim == 1 and pos.shape[0] == t.size and claimed.shape == t.shape):
+        raise ValueError(f"t_us {t.shape}, position {pos.shape} and found {claimed.shape} must "
+                         "describe the same N outputs")
+    if t.size > 1 and np.any(np.diff(t) < 0):
+        raise ValueError("output times must not decrease")
+    if not (tick_us > 0 and radius_px > 0):
+        raise ValueError(f"tick_us and radius_px must be > 0; got {tick_us}, {radius_px}")
+    if len(truth) == 0:
+        return float("nan")
+    start = int(truth.t_us[0]) if start_us is None else int(start_us)
+    if end_us is None:
+        end_us = truth.labelled_until_us if truth.labelled_until_us is not None else \
+            int(truth.t_us[-1]) + int(tick_us)
+    ticks = np.arange(start, int(end_us), int(tick_us), dtype=np.int64)
+    ticks = ticks[np.asarray(truth.is_labelled(ticks), dtype=bool).reshape(ticks.shape)]
+    gi = np.maximum(np.searchsorted(truth.t_us, ticks, side="right") - 1, 0)
+    visible = truth.visible[gi]
+    if not visible.any():
+        return float("nan")
+    ticks, gi = ticks[visible], gi[visible]
+    oi = np.searchsorted(t, ticks, side="right") - 1
+    have = oi >= 0
+    hit = np.zeros(ticks.size, dtype=bool)
+    o = oi[have]
+    err = np.linalg.norm(pos[o] - truth.center[gi[have]], axis=1)
+    hit[have] = claimed[o] & (err <= radius_px)
+    return float(hit.mean())
+
+
+def fused_latency_us(total_latency_us: float, n_outputs: int) -> float:
+    """The paper's fused latency: total processing latency over the number of outputs.
+
+    Args:
+        total_latency_us: the sum of the latencies of every SNN epoch and CNN inference run, µs.
+        n_outputs: the outputs the system gave (SNN and CNN together).
+
+    Returns:
+        µs per output; NaN without outputs.
+    """
+    if n_outputs < 0 or total_latency_us < 0:
+        raise ValueError("total_latency_us and n_outputs must be ≥ 0")
+    return float(total_latency_us) / n_outputs if n_outputs else float("nan")
+
+
+@dataclass(frozen=True)
+class StreamReport:
+    """All metrics of one output stream (one row of the comparison tables).
+
+    Attributes:
+        name: the stream.
+        score: accuracy, recall, false alarms, throughput (:class:`LocalizationScore`).
+        tracking_accuracy: see :func:`tracking_accuracy`.
+        median_latency_ms: median latency of the claimed outputs, ms.
+    """
+
+    name: str
+    score: LocalizationScore
+    tracking_accuracy: float
+    median_latency_ms: float
+
+    def row(self) -> dict[str, float | str | int]:
+        """A flat dict (for CSV rows and tables)."""
+        s = self.score
+        return {"stream": self.name, "outputs": s.outputs, "accuracy": s.accuracy,
+                "tracking_accuracy": self.tracking_accuracy, "recall": s.recall,
+                "false_alarm_rate": s.false_alarm_rate, "median_error_px": s.median_error_px,
+                "throughput_hz": s.throughput_hz, "median_latency_ms": self.median_latency_ms}
+
+
+def report_stream(
+    name: str,
+    t_us: np.ndarray,
+    position: np.ndarray,
+    found: np.ndarray,
+    latency_us: np.ndarray,
+    truth: GroundTruth,
+    radius_px: float = 50.0,
+    duration_us: int | None = None,
+    tick_us: int = 1000,
+) -> StreamReport:
+    """Scores one stream: :func:`score_outputs`, :func:`tracking_accuracy`, median latency.
+
+    Args:
+        name: the stream's name.
+        t_us: availability times, µs ``(N,)``.
+        position: ``(N, 2)`` px.
+        found: ``(N,)``.
+        latency_us: per output, µs ``(N,)``.
+        truth: the ground truth.
+        radius_px: hit radius, px.
+        duration_us: duration for the throughput (default: the outputs' span).
+        tick_us: tracking-accuracy tick, µs.
+
+    Returns:
+        The :class:`StreamReport`.
+    """
+    found = np.asarray(found, dtype=bool)
+    lat = np.asarray(latency_us, dtype=np.float64)
+    if lat.shape != found.shape:
+        raise ValueError(f"latency_us {lat.shape} and found {found.shape} differ in shape")
+    score = score_outputs(t_us, position, found, truth, radius_px, duration_us)
+    track = tracking_accuracy(t_us, position, found, truth, radius_px, tick_us)
+    med = float(np.median(lat[found])) / 1000.0 if found.any() else float("nan")
+    return StreamReport(name, score, track, med)
+

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from spikefuse.events import GroundTruth
-from spikefuse.metrics import score_outputs
+from spikefuse.metrics import fused_latency_us, report_stream, score_outputs, tracking_accuracy
 
 
 def _truth():
@@ -33,3 +33,32 @@ def test_errors():
         score_outputs(np.arange(3), np.zeros((2, 2)), np.ones(3, bool), _truth())
     with pytest.raises(ValueError, match="radius_px"):
         score_outputs(np.arange(1), np.zeros((1, 2)), np.ones(1, bool), _truth(), radius_px=0)
+
+
+def test_tracking_accuracy_hand_computed():
+    # ticks every 500 µs from 0 to 4500; visible on 0..2500 (6 ticks)
+    t = np.array([600, 1200, 2100])
+    pos = np.array([[100, 120], [300, 100], [100, 100]])
+    found = np.array([True, True, True])
+    acc = tracking_accuracy(t, pos, found, _truth(), radius_px=50, tick_us=500)
+    # tick 0, 500: no output yet (miss); 1000: output@600 (20 px, hit); 1500, 2000: output@1200
+    # (200 px, miss); 2500: output@2100 (hit) → 2 of 6
+    assert acc == pytest.approx(2 / 6)
+    # a stale but not-found latest output is a miss
+    acc = tracking_accuracy(np.array([0, 1000]), np.array([[100, 100], [100, 100]]),
+                            np.array([True, False]), _truth(), radius_px=50, tick_us=500)
+    assert acc == pytest.approx(2 / 6)
+    with pytest.raises(ValueError, match="decrease"):
+        tracking_accuracy(np.array([5, 1]), np.zeros((2, 2)), np.ones(2, bool), _truth())
+
+
+def test_fused_latency_and_report():
+    assert fused_latency_us(1000.0, 4) == 250.0
+    assert np.isnan(fused_latency_us(10.0, 0))
+    r = report_stream("x", np.array([1000, 2000]), np.array([[110, 100], [100, 100]]),
+                      np.array([True, True]), np.array([300, 500]), _truth(),
+                      duration_us=5000, tick_us=500)
+    row = r.row()
+    assert row["stream"] == "x" and row["accuracy"] == 1.0
+    assert row["median_latency_ms"] == pytest.approx(0.4)
+    assert row["tracking_accuracy"] == pytest.approx(4 / 6)  # ticks 1000..2500 hit

@@ -1,5 +1,17 @@
 """Fusion of the SNN and CNN pipelines: Algorithm 2 and the latency-true timeline."""
 
+from spikefuse.fusion.timeline import (
+    SCHEDULE_MODES,
+    CnnSchedule,
+    Detection,
+    FrameSource,
+    FrameTimes,
+    FusionTimeline,
+    OutputStream,
+    TimelineStep,
+    detection_to_result,
+    run_timeline,
+)
 from spikefuse.fusion.tracker import (
     SOURCE_ANCHOR,
     SOURCE_NAMES,
@@ -15,6 +27,8 @@ from spikefuse.fusion.tracker import (
     within,
 )
 
-__all__ = ["SOURCE_ANCHOR", "SOURCE_NAMES", "SOURCE_NONE", "SOURCE_SNN", "CnnResult",
-           "FusedOutput", "FusionConfig", "FusionState", "FusionTracker", "apply_cnn_result",
-           "fusion_step", "within"]
+__all__ = ["SCHEDULE_MODES", "SOURCE_ANCHOR", "SOURCE_NAMES", "SOURCE_NONE", "SOURCE_SNN",
+           "CnnResult", "CnnSchedule", "Detection", "FrameSource", "FrameTimes", "FusedOutput",
+           "FusionConfig", "FusionState", "FusionTimeline", "FusionTracker", "OutputStream",
+           "TimelineStep", "apply_cnn_result", "detection_to_result", "fusion_step",
+           "run_timeline", "within"]

@@ -1,0 +1,425 @@
+"""A latency-true timeline: SNN epochs, one CNN engine with a latency, and the fusion.
+
+Time is simulated, in µs, on one clock (DESIGN.md, "Fusion (Algorithm 2), time and metrics"):
+
+- SNN epoch ``k`` ends at ``e_k``; its output is available at ``a_k = e_k + snn_latency_us``.
+  The fusion steps once per epoch, at ``a_k``, and its output is available at
+  ``a_k + fusion_latency_us``.
+- The CNN engine runs one inference at a time. An inference started at ``s`` runs on the latest
+  frame captured at or before ``s``; its result is available at ``s + cnn_latency_us`` and is
+  handed to the fusion at the first step at or after that moment — never earlier.
+- When inferences start is the :class:`CnnSchedule`: ``max_rate`` (again as soon as the engine
+  is free), ``fixed`` (every ``period_us``), ``adaptive`` (every ``far_period_us`` while the last
+  detection's box is smaller than ``area_threshold_px2`` or there is none — far prey, the CNN as
+  fast as the schedule allows — else every ``period_us``), ``on_demand`` (only when the fusion's
+  suspicion crosses its threshold, plus every ``on_demand_fallback_us`` if set). With
+  ``trigger_on_suspicion`` the trigger also starts an inference in the periodic modes. A start
+  that falls while the engine is busy waits for it. The authors' constants: every 50 epochs,
+  every 8 when the box area is under 9000 px².
+
+The engine is advanced lazily at each fusion step, so a closed-loop caller (the chase) can feed
+epochs as they happen; :func:`run_timeline` is the offline wrapper over precomputed SNN outputs.
+Three streams come out, each output with its availability time and its latency (availability
+minus the time of the newest sensor data it used): SNN-only, CNN-only, fused.
+"""
+
+from __future__ import annotations
+
+from bisect import bisect_right
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal, NamedTuple, Protocol
+
+import numpy as np
+
+from spikefuse.events.types import DEFAULT_EPOCH_US
+from spikefuse.fusion.tracker import (
+    SOURCE_ANCHOR,
+    CnnResult,
+    FusionConfig,
+    FusionTracker,
+)
+
+SCHEDULE_MODES = ("max_rate", "fixed", "adaptive", "on_demand")
+
+
+@dataclass(frozen=True)
+class CnnSchedule:
+    """When the CNN engine starts an inference (see the module notes).
+
+    Args:
+        mode: ``"max_rate"``, ``"fixed"``, ``"adaptive"`` or ``"on_demand"``.
+        period_us: the ``fixed`` period, and ``adaptive``'s period for a close prey, µs
+            (default 50 epochs).
+        far_period_us: ``adaptive``'s period for a far or unseen prey, µs (default 8 epochs).
+        area_threshold_px2: ``adaptive``: a box smaller than this (px²) means a far prey.
+        trigger_on_suspicion: start an inference when the fusion asks (suspicion crossing its
+            threshold), in every mode.
+        on_demand_fallback_us: ``on_demand``: also start one every this long (µs); ``None``:
+            only on demand.
+
+    Raises:
+        ValueError: for an unknown mode or a non-positive period.
+    """
+
+    mode: Literal["max_rate", "fixed", "adaptive", "on_demand"] = "adaptive"
+    period_us: int = 50 * DEFAULT_EPOCH_US
+    far_period_us: int = 8 * DEFAULT_EPOCH_US
+    area_threshold_px2: float = 9000.0
+    trigger_on_suspicion: bool = True
+    on_demand_fallback_us: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.mode not in SCHEDULE_MODES:
+            raise ValueError(f"mode must be one of {SCHEDULE_MODES}; got {self.mode!r}")
+        for name in ("period_us", "far_period_us"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0 µs; got {getattr(self, name)!r}")
+        if self.on_demand_fallback_us is not None and not self.on_demand_fallback_us > 0:
+            raise ValueError(f"on_demand_fallback_us must be > 0 or None; got "
+                             f"{self.on_demand_fallback_us!r}")
+        if not self.area_threshold_px2 >= 0:
+            raise ValueError(f"area_threshold_px2 must be ≥ 0; got {self.area_threshold_px2!r}")
+
+    def period_after(self, last: CnnResult | None) -> int | None:
+        """The wait (µs) from one start to the next given the last result; ``None``: no
+        periodic start (``on_demand`` without fallback)."""
+        if self.mode == "max_rate":
+            return 0
+        if self.mode == "fixed":
+            return int(self.period_us)
+        if self.mode == "adaptive":
+            far = last is None or not last.found or last.box_area_px2 < self.area_threshold_px2
+            return int(self.far_period_us if far else self.period_us)
+        return None if self.on_demand_fallback_us is None else int(self.on_demand_fallback_us)
+
+
+class Detection(NamedTuple):
+    """A detector's answer for one frame.
+
+    Attributes:
+        found: a drone was detected (top score at or above the detector's threshold).
+        box: the top drone box ``(x0, y0, x1, y1)`` px, or ``None``.
+        score: its score.
+    """
+
+    found: bool
+    box: tuple[float, float, float, float] | None = None
+    score: float = 0.0
+
+
+class FrameSource(Protocol):
+    """Frames the CNN may run on: ``latest(t_us)`` gives ``(frame_t_us, key)`` of the latest
+    frame captured at or before ``t_us``, or ``None`` before the first; ``key`` is what the
+    detect function takes."""
+
+    def latest(self, t_us: int) -> tuple[int, Any] | None: ...
+
+
+@dataclass(frozen=True)
+class FrameTimes:
+    """A :class:`FrameSource` over known capture times; the key is the frame index.
+
+    Args:
+        t_us: capture times, non-decreasing, µs.
+    """
+
+    t_us: tuple[int, ...]
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.t_us, dtype=np.int64)
+        if t.ndim != 1 or (t.size > 1 and np.any(np.diff(t) < 0)):
+            raise ValueError("frame times must be a non-decreasing 1-D sequence of µs")
+        object.__setattr__(self, "t_us", tuple(int(v) for v in t))
+
+    def latest(self, t_us: int) -> tuple[int, int] | None:
+        i = bisect_right(self.t_us, int(t_us)) - 1
+        return None if i < 0 else (self.t_us[i], i)
+
+
+def detection_to_result(det: Detection, frame_t_us: int, available_t_us: int) -> CnnResult:
+    """A :class:`Detection` as the fusion's :class:`CnnResult` (the box centre)."""
+    if det.found and det.box is not None:
+        x0, y0, x1, y1 = (float(v) for v in det.box)
+        return CnnResult(int(frame_t_us), int(available_t_us), True,
+                         ((x0 + x1) / 2, (y0 + y1) / 2), (x0, y0, x1, y1), float(det.score))
+    return CnnResult(int(frame_t_us), int(available_t_us), False, (0.0, 0.0), None,
+                     float(det.score))
+
+
+@dataclass
+class OutputStream:
+    """One pipeline's outputs, in availability order.
+
+    Attributes:
+        name: ``"snn"``, ``"cnn"`` or ``"fused"``.
+        t_us: availability time per output, µs.
+        position: ``(x, y)`` px per output (NaN when not found for the fused stream).
+        found: whether each output claims the target.
+        latency_us: availability minus the time of the newest sensor data used, µs.
+        source: fused only: :data:`~spikefuse.fusion.SOURCE_NONE`/``_SNN``/``_ANCHOR``.
+        suspicion: fused only: the suspicion after each step.
+    """
+
+    name: str
+    t_us: list[int] = field(default_factory=list)
+    position: list[tuple[float, float]] = field(default_factory=list)
+    found: list[bool] = field(default_factory=list)
+    latency_us: list[int] = field(default_factory=list)
+    source: list[int] = field(default_factory=list)
+    suspicion: list[int] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.t_us)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The stream as numpy arrays (``t_us`` int64 ``(N,)``, ``position`` ``(N, 2)`` …)."""
+        return {
+            "t_us": np.asarray(self.t_us, dtype=np.int64),
+            "position": np.asarray(self.position, dtype=np.float64).reshape(-1, 2),
+            "found": np.asarray(self.found, dtype=bool),
+            "latency_us": np.asarray(self.latency_us, dtype=np.int64),
+            "source": np.asarray(self.source, dtype=np.int8),
+            "suspicion": np.asarray(self.suspicion, dtype=np.int64),
+        }
+
+    def latest_at(self, t_us: int) -> int:
+        """Index of the latest output available at or before ``t_us`` (−1 if none)."""
+        return bisect_right(self.t_us, int(t_us)) - 1
+
+
+class TimelineStep(NamedTuple):
+    """What one epoch produced.
+
+    Attributes:
+        snn_t_us: the SNN output's availability.
+        fused_t_us: the fused output's availability.
+        fused: the fused output (:class:`~spikefuse.fusion.FusedOutput`).
+        cnn_results: CNN results handed to the fusion at this step (already available).
+        cnn_started: CNN inferences started while advancing to this step.
+    """
+
+    snn_t_us: int
+    fused_t_us: int
+    fused: Any
+    cnn_results: tuple[CnnResult, ...]
+    cnn_started: int
+
+
+class FusionTimeline:
+    """SNN epochs, the CNN engine and the fusion on one clock (see the module notes).
+
+    Args:
+        frames: where the CNN's frames come from (:class:`FrameTimes` offline).
+        detect: ``detect(key) -> Detection`` for a frame key of ``frames``.
+        cnn_latency_us: the CNN's latency per inference, µs (measured or given).
+        fusion: the fusion settings.
+        schedule: the CNN schedule.
+        snn_latency_us: processing latency of an SNN epoch after its end, µs.
+        fusion_latency_us: latency of a fusion step, µs.
+        start_us: the clock's start (the first inference may start here when a frame exists).
+
+    Raises:
+        ValueError: for a negative latency.
+    """
+
+    def __init__(
+        self,
+        frames: FrameSource,
+        detect: Callable[[Any], Detection],
+        cnn_latency_us: int,
+        fusion: FusionConfig | None = None,
+        schedule: CnnSchedule | None = None,
+        snn_latency_us: int = 0,
+        fusion_latency_us: int = 0,
+        start_us: int = 0,
+    ) -> None:
+        for name, v in (("cnn_latency_us", cnn_latency_us), ("snn_latency_us", snn_latency_us),
+                        ("fusion_latency_us", fusion_latency_us)):
+            if not (int(v) == v and v >= 0):
+                raise ValueError(f"{name} must be an integer ≥ 0 µs; got {v!r}")
+        if int(cnn_latency_us) == 0 and (schedule or CnnSchedule()).mode == "max_rate":
+            raise ValueError("max_rate needs cnn_latency_us > 0 (one inference at a time)")
+        self.frames = frames
+        self.detect = detect
+        self.cnn_latency_us = int(cnn_latency_us)
+        self.snn_latency_us = int(snn_latency_us)
+        self.fusion_latency_us = int(fusion_latency_us)
+        self.schedule = schedule or CnnSchedule()
+        self.tracker = FusionTracker(fusion or FusionConfig())
+        self.streams = {n: OutputStream(n) for n in ("snn", "cnn", "fused")}
+        self.cnn_runs: list[CnnResult] = []
+        self._free_at = int(start_us)  # engine free from then on
+        self._running: CnnResult | None = None
+        self._pending: list[CnnResult] = []  # finished, not yet handed to the fusion
+        self._last_start: int | None = None
+        self._last_result: CnnResult | None = None
+        self._request_at: int | None = None
+        self._start_us = int(start_us)
+        self._last_epoch_end: int | None = None
+
+    def _next_start(self) -> int | None:
+        """When the next inference would start (ignoring frame availability)."""
+        cands = []
+        period = self.schedule.period_after(self._last_result)
+        if period is not None:
+            cands.append(self._start_us if self._last_start is None
+                         else self._last_start + period)
+        if self._request_at is not None:
+            cands.append(self._request_at)
+        if not cands:
+            return None
+        return max(self._free_at, min(cands))
+
+    def _advance(self, now_us: int) -> int:
+        """Runs the engine up to ``now_us``; returns how many inferences started."""
+        started = 0
+        while True:
+            if self._running is not None:
+                if self._running.available_t_us > now_us:
+                    return started
+                self._pending.append(self._running)
+                self._last_result = self._running
+                self._running = None
+            s = self._next_start()
+            if s is None or s > now_us:
+                return started
+            frame = self.frames.latest(s)
+            if frame is None:
+                # no frame captured yet: the engine idles until the next step
+                self._free_at = now_us + 1
+                return started
+            frame_t, key = frame
+            det = self.detect(key)
+            done = s + self.cnn_latency_us
+            result = detection_to_result(det, frame_t, done)
+            self._running = result
+            self.cnn_runs.append(result)
+            self._free_at = done
+            self._last_start = s
+            if self._request_at is not None and self._request_at <= s:
+                self._request_at = None
+            started += 1
+
+    def step(self, epoch_end_us: int, snn_found: bool,
+             snn_position: tuple[float, float]) -> TimelineStep:
+        """One SNN epoch: advance the engine to the output's availability, fuse, record.
+
+        Args:
+            epoch_end_us: the epoch's end, µs (strictly increasing across calls).
+            snn_found: the SNN found activity.
+            snn_position: the SNN position ``(x, y)`` px.
+
+        Returns:
+            The :class:`TimelineStep`.
+
+        Raises:
+            ValueError: when epochs are not in increasing time order.
+        """
+        e = int(epoch_end_us)
+        if self._last_epoch_end is not None and e <= self._last_epoch_end:
+            raise ValueError(f"epoch ends must increase; got {e} after {self._last_epoch_end}")
+        self._last_epoch_end = e
+        a = e + self.snn_latency_us
+        started = self._advance(a)
+        results = tuple(r for r in self._pending if r.available_t_us <= a)
+        self._pending = [r for r in self._pending if r.available_t_us > a]
+        cnn = self.streams["cnn"]
+        for r in results:
+            cnn.t_us.append(r.available_t_us)
+            cnn.position.append(r.position)
+            cnn.found.append(r.found)
+            cnn.latency_us.append(r.available_t_us - r.frame_t_us)
+        snn_pos = (float(snn_position[0]), float(snn_position[1]))
+        snn = self.streams["snn"]
+        snn.t_us.append(a)
+        snn.position.append(snn_pos)
+        snn.found.append(bool(snn_found))
+        snn.latency_us.append(a - e)
+        out = self.tracker.step(bool(snn_found), snn_pos, a, results)
+        f_t = a + self.fusion_latency_us
+        fused = self.streams["fused"]
+        fused.t_us.append(f_t)
+        fused.position.append(out.position)
+        fused.found.append(out.found)
+        data_t = self.tracker.state.anchor_t_us if out.source == SOURCE_ANCHOR else e
+        fused.latency_us.append(f_t - min(data_t, e))
+        fused.source.append(out.source)
+        fused.suspicion.append(out.suspicion)
+        if out.request_cnn and (self.schedule.trigger_on_suspicion
+                                or self.schedule.mode == "on_demand"):
+            self._request_at = a
+            started += self._advance(a)
+        return TimelineStep(a, f_t, out, results, started)
+
+    def finish(self, end_us: int) -> None:
+        """Moves the results finished by ``end_us`` into the CNN stream (no fusion step)."""
+        self._advance(int(end_us))
+        cnn = self.streams["cnn"]
+        for r in [r for r in self._pending if r.available_t_us <= end_us]:
+            cnn.t_us.append(r.available_t_us)
+            cnn.position.append(r.position)
+            cnn.found.append(r.found)
+            cnn.latency_us.append(r.available_t_us - r.frame_t_us)
+        self._pending = [r for r in self._pending if r.available_t_us > end_us]
+
+
+def run_timeline(
+    epoch_end_us: Sequence[int] | np.ndarray,
+    snn_found: Sequence[bool] | np.ndarray,
+    snn_position: Sequence[Sequence[float]] | np.ndarray,
+    frame_t_us: Sequence[int] | np.ndarray,
+    detect: Callable[[int], Detection],
+    cnn_latency_us: int,
+    fusion: FusionConfig | None = None,
+    schedule: CnnSchedule | None = None,
+    snn_latency_us: int = 0,
+    fusion_latency_us: int = 0,
+    start_us: int | None = None,
+) -> FusionTimeline:
+    """Runs the timeline over precomputed SNN outputs (offline).
+
+    Args:
+        epoch_end_us: epoch ends, increasing, µs, shape ``(N,)``.
+        snn_found: per epoch, shape ``(N,)``.
+        snn_position: per epoch ``(x, y)`` px, shape ``(N, 2)``.
+        frame_t_us: RGB frame capture times, µs.
+        detect: ``detect(frame_index) -> Detection``.
+        cnn_latency_us: CNN latency per inference, µs.
+        fusion: fusion settings.
+        schedule: CNN schedule.
+        snn_latency_us: SNN processing latency after an epoch's end, µs.
+        fusion_latency_us: fusion step latency, µs.
+        start_us: the clock's start; default: the first epoch's start (its end minus the
+            first epoch interval, or the first frame time when there is one epoch).
+
+    Returns:
+        The finished :class:`FusionTimeline` (``streams``, ``cnn_runs``).
+
+    Raises:
+        ValueError: on mismatched lengths.
+    """
+    ends = np.asarray(epoch_end_us, dtype=np.int64)
+    found = np.asarray(snn_found, dtype=bool)
+    pos = np.asarray(snn_position, dtype=np.float64).reshape(-1, 2)
+    if not (ends.ndim == 1 and found.shape == ends.shape and pos.shape[0] == ends.size):
+        raise ValueError(f"epoch_end_us {ends.shape}, snn_found {found.shape} and snn_position "
+                         f"{pos.shape} must describe the same N epochs")
+    frames = FrameTimes(tuple(int(t) for t in np.asarray(frame_t_us, dtype=np.int64)))
+    if start_us is None:
+        if ends.size > 1:
+            start_us = int(ends[0] - (ends[1] - ends[0]))
+        else:
+            start_us = frames.t_us[0] if frames.t_us else 0
+    tl = FusionTimeline(frames, detect, cnn_latency_us, fusion, schedule, snn_latency_us,
+                        fusion_latency_us, start_us)
+    for k in range(ends.size):
+        tl.step(int(ends[k]), bool(found[k]), (float(pos[k, 0]), float(pos[k, 1])))
+    if ends.size:
+        tl.finish(int(ends[-1]) + snn_latency_us)
+    return tl
+
+
+__all__ = ["SCHEDULE_MODES", "CnnSchedule", "Detection", "FrameSource", "FrameTimes",
+           "FusionTimeline", "OutputStream", "TimelineStep", "detection_to_result",
+           "run_timeline"]

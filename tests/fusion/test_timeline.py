@@ -1,0 +1,136 @@
+"""The latency-true timeline: schedules, one engine, results never used early."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from spikefuse.fusion import SOURCE_ANCHOR, SOURCE_SNN, FusionConfig
+from spikefuse.fusion.timeline import (
+    CnnSchedule,
+    Detection,
+    FrameTimes,
+    FusionTimeline,
+    run_timeline,
+)
+
+HIT = Detection(True, (90.0, 90.0, 110.0, 110.0), 0.9)  # centre (100, 100), area 400 px²
+BIG = Detection(True, (0.0, 0.0, 200.0, 200.0), 0.9)  # centre (100, 100), area 40000 px²
+MISS = Detection(False)
+
+
+def _epochs(n: int, dt: int = 1000):
+    ends = np.arange(1, n + 1) * dt
+    return ends, np.ones(n, bool), np.tile([100.0, 100.0], (n, 1))
+
+
+def test_max_rate_uses_latest_frame_and_results_only_once_available():
+    ends, found, pos = _epochs(20)
+    frames = np.arange(0, 20001, 5000)
+    tl = run_timeline(ends, found, pos, frames, lambda i: HIT, cnn_latency_us=2500,
+                      schedule=CnnSchedule(mode="max_rate"), start_us=0)
+    runs = tl.cnn_runs
+    assert [r.frame_t_us for r in runs[:5]] == [0, 0, 5000, 5000, 10000]
+    assert [r.available_t_us for r in runs[:5]] == [2500, 5000, 7500, 10000, 12500]
+    cnn = tl.streams["cnn"].arrays()
+    assert list(cnn["t_us"][:3]) == [2500, 5000, 7500]
+    assert list(cnn["latency_us"][:4]) == [2500, 5000, 2500, 5000]
+    fused = tl.streams["fused"].arrays()
+    # the first detection exists at 2500 µs: the epoch ending at 3000 is the first anchored
+    assert fused["source"][1] == 0 and not fused["found"][1]
+    assert fused["source"][2] == SOURCE_SNN and fused["found"][2:].all()
+
+
+def test_fixed_period_and_busy_engine():
+    ends, found, pos = _epochs(30)
+    tl = run_timeline(ends, found, pos, [0], lambda i: HIT, cnn_latency_us=6000,
+                      schedule=CnnSchedule(mode="fixed", period_us=4000,
+                                           trigger_on_suspicion=False), start_us=0)
+    # period 4000 but each run takes 6000 µs: starts wait for the engine
+    assert [r.available_t_us - 6000 for r in tl.cnn_runs[:4]] == [0, 6000, 12000, 18000]
+    tl = run_timeline(ends, found, pos, [0], lambda i: HIT, cnn_latency_us=1000,
+                      schedule=CnnSchedule(mode="fixed", period_us=4000,
+                                           trigger_on_suspicion=False), start_us=0)
+    assert [r.available_t_us - 1000 for r in tl.cnn_runs[:4]] == [0, 4000, 8000, 12000]
+
+
+def test_adaptive_period_follows_box_area():
+    ends, found, pos = _epochs(60)
+    sched = CnnSchedule(mode="adaptive", period_us=20000, far_period_us=3000,
+                        area_threshold_px2=9000.0, trigger_on_suspicion=False)
+    far = run_timeline(ends, found, pos, [0], lambda i: HIT, 1000, schedule=sched, start_us=0)
+    near = run_timeline(ends, found, pos, [0], lambda i: BIG, 1000, schedule=sched, start_us=0)
+    starts_far = [r.available_t_us - 1000 for r in far.cnn_runs]
+    starts_near = [r.available_t_us - 1000 for r in near.cnn_runs]
+    assert starts_far[:4] == [0, 3000, 6000, 9000]
+    # the period is chosen once the previous result is in: a close prey (40000 px²) → sparse
+    assert starts_near[:3] == [0, 20000, 40000]
+
+
+def test_on_demand_runs_only_when_suspicion_crosses():
+    ends, found, pos = _epochs(20)
+    fusion = FusionConfig(suspicion_threshold=3)
+    tl = run_timeline(ends, found, pos, [0], lambda i: HIT, cnn_latency_us=2000,
+                      fusion=fusion, schedule=CnnSchedule(mode="on_demand"), start_us=0)
+    fused = tl.streams["fused"].arrays()
+    # suspicion 0,1,2,3,4: crosses 3 at the 5th epoch (end 5000 µs) → one run, 5000 → 7000
+    assert list(fused["suspicion"][:5]) == [0, 1, 2, 3, 4]
+    assert len(tl.cnn_runs) == 1
+    assert tl.cnn_runs[0].available_t_us == 7000
+    assert fused["found"][4] and fused["source"][4] == SOURCE_SNN  # suspicion > 3 alone
+    # anchored from the epoch ending at 7000 on; an SNN jump is then replaced by the anchor
+
+
+def test_anchor_replaces_inconsistent_snn_and_cnn_miss_drops_it():
+    n = 12
+    ends = np.arange(1, n + 1) * 1000
+    found = np.ones(n, bool)
+    pos = np.tile([100.0, 100.0], (n, 1))
+    pos[5] = [400.0, 300.0]  # one inconsistent SNN output
+    answers = {0: HIT, 1: MISS}
+    tl = run_timeline(ends, found, pos, [0, 8000], lambda i: answers[i], cnn_latency_us=500,
+                      fusion=FusionConfig(suspicion_threshold=50, suspicion_max=60),
+                      schedule=CnnSchedule(mode="fixed", period_us=8000,
+                                           trigger_on_suspicion=False), start_us=0)
+    fused = tl.streams["fused"].arrays()
+    assert fused["source"][5] == SOURCE_ANCHOR
+    np.testing.assert_array_equal(fused["position"][5], [100.0, 100.0])
+    # the miss of the frame at 8000 µs is available at 8500: from the epoch ending at 9000 on,
+    # no anchor, suspicion far below 50: no output
+    assert fused["found"][:8].all() and not fused["found"][8:].any()
+
+
+def test_snn_latency_delays_availability_and_epochs_must_increase():
+    tl = FusionTimeline(FrameTimes((0,)), lambda i: HIT, cnn_latency_us=100,
+                        snn_latency_us=300)
+    step = tl.step(1000, True, (1.0, 2.0))
+    assert step.snn_t_us == 1300 and tl.streams["snn"].latency_us == [300]
+    with pytest.raises(ValueError, match="increase"):
+        tl.step(1000, True, (1.0, 2.0))
+
+
+def test_no_frame_yet_means_no_inference():
+    ends, found, pos = _epochs(10)
+    tl = run_timeline(ends, found, pos, [5500], lambda i: HIT, cnn_latency_us=1000,
+                      schedule=CnnSchedule(mode="max_rate"), start_us=0)
+    assert tl.cnn_runs and min(r.frame_t_us for r in tl.cnn_runs) == 5500
+    assert all(r.available_t_us - 1000 >= 5500 for r in tl.cnn_runs)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"mode": "sometimes"}, "mode"),
+    ({"period_us": 0}, "period_us"),
+    ({"on_demand_fallback_us": -1}, "on_demand_fallback_us"),
+])
+def test_schedule_rejects_bad_settings(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        CnnSchedule(**kwargs)
+
+
+def test_timeline_rejects_bad_input():
+    with pytest.raises(ValueError, match="cnn_latency_us"):
+        FusionTimeline(FrameTimes((0,)), lambda i: HIT, cnn_latency_us=-5)
+    with pytest.raises(ValueError, match="same N"):
+        run_timeline([1000, 2000], [True], [[0, 0], [1, 1]], [0], lambda i: HIT, 100)
+    with pytest.raises(ValueError, match="non-decreasing"):
+        FrameTimes((5, 1))
