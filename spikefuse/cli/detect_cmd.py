@@ -12,8 +12,9 @@ drone-videos label CSVs (``frame, present, x, y, w, h``). With ``--video`` (defa
 drawn. Existing outputs are refused unless ``--overwrite``; outputs are written to a temporary
 file and renamed when complete.
 
-There is no trained default checkpoint yet: ``--checkpoint`` is required (the command says how
-to train one) — it never runs randomly initialised weights.
+Without ``--checkpoint`` it uses the shipped default detector
+(:data:`spikefuse.detect.infer.DEFAULT_CHECKPOINT`); when that file is missing the command says
+how to train one — it never runs randomly initialised weights.
 """
 
 from __future__ import annotations
@@ -27,14 +28,7 @@ from spikefuse.cli.outputs import check_output, mp4_writer, staged_outputs
 
 HELP = "run a frame detector over a video, write per-frame drone boxes (CSV) and a video"
 
-DEFAULT_CHECKPOINT: Path | None = None
-"""The shipped default checkpoint, once there is one; ``None`` until then."""
-
-TRAIN_COMMAND = ("python train/train.py fit --config configs/detector/fcos_tiny.yaml "
-                 "--config configs/data/drone_videos.yaml --config configs/trainer/cpu.yaml")
-
 CSV_COLUMNS = ("frame", "t_us", "present", "x", "y", "w", "h", "score")
-DRONE_LABEL = 1
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -64,43 +58,17 @@ def resolve_checkpoint(checkpoint: str | None) -> Path:
     """The checkpoint to load: ``checkpoint``, else the shipped default.
 
     Raises:
-        ValueError: when none is given and there is no default, saying how to train one.
+        ValueError: for a missing file, or when none is given and there is no default (saying
+            how to train one).
     """
+    from spikefuse.detect.infer import default_checkpoint
+
     if checkpoint is not None:
         path = Path(checkpoint)
         if not path.is_file():
             raise ValueError(f"no such checkpoint: {path}")
         return path
-    if DEFAULT_CHECKPOINT is not None and Path(DEFAULT_CHECKPOINT).is_file():
-        return Path(DEFAULT_CHECKPOINT)
-    raise ValueError(
-        "no --checkpoint given and there is no trained default detector checkpoint yet "
-        "(randomly initialised weights are never used). Train one with\n  "
-        f"{TRAIN_COMMAND}\nand pass its .ckpt (or a save_detector .pt) with --checkpoint"
-    )
-
-
-def best_drone_box(output: dict) -> tuple[float, tuple[float, float, float, float] | None]:
-    """The top-scoring drone detection of one image's output.
-
-    Args:
-        output: a torchvision detection output (``boxes`` x1, y1, x2, y2; ``scores``;
-            ``labels``).
-
-    Returns:
-        ``(score, (x, y, w, h))`` of the best box with label 1, or ``(nan, None)`` when there
-        is none.
-    """
-    import torch
-
-    keep = output["labels"] == DRONE_LABEL
-    if not bool(keep.any()):
-        return float("nan"), None
-    scores = output["scores"][keep]
-    boxes = output["boxes"][keep]
-    k = int(torch.argmax(scores))
-    x1, y1, x2, y2 = (float(v) for v in boxes[k])
-    return float(scores[k]), (x1, y1, x2 - x1, y2 - y1)
+    return default_checkpoint()
 
 
 def _annotate(rgb, frame_index: int, score: float, box, present: bool):
@@ -153,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from spikefuse.detect import load_detector
+    from spikefuse.detect.infer import best_drone_box
     from spikefuse.events.labels import frame_times_us
     from spikefuse.events.video import iter_video_frames, probe_video
 
@@ -177,7 +146,9 @@ def run(args: argparse.Namespace) -> int:
                     t0 = time.perf_counter()
                     output = model([image])[0]
                     busy += time.perf_counter() - t0
-                    score, box = best_drone_box(output)
+                    score, xyxy = best_drone_box(output)
+                    box = None if xyxy is None else (xyxy[0], xyxy[1], xyxy[2] - xyxy[0],
+                                                     xyxy[3] - xyxy[1])
                     present = box is not None and score >= args.score_threshold
                     t_us = int(frame_times_us([i], info.fps)[0])
                     cells = ([f"{v:.2f}" for v in box] if present else ["", "", "", ""])

@@ -112,11 +112,13 @@ def test_refuses_to_overwrite(tmp_path, video, checkpoint):
 
 
 def test_no_checkpoint_is_a_clear_error(tmp_path, video, monkeypatch):
-    monkeypatch.setattr(detect_cmd, "DEFAULT_CHECKPOINT", None)
+    from spikefuse.detect import infer
+
+    monkeypatch.setattr(infer, "DEFAULT_CHECKPOINT", tmp_path / "nothing-here.pt")
     out = tmp_path / "boxes.csv"
-    with pytest.raises(ValueError, match="no trained default") as info:
+    with pytest.raises(ValueError, match="default detector checkpoint .* is missing") as info:
         _run([str(video), "--out", str(out)])
-    assert "train/train.py fit --config configs/detector/fcos_tiny.yaml" in str(info.value)
+    assert "train/train.py fit --config configs/detector/default.yaml" in str(info.value)
     assert not out.exists()
     with pytest.raises(ValueError, match="no such checkpoint"):
         _run([str(video), "--checkpoint", str(tmp_path / "missing.pt"), "--out", str(out)])
@@ -136,14 +138,16 @@ def test_wrong_model_name_and_bad_options(tmp_path, video, checkpoint):
 
 
 def test_best_drone_box_ignores_background_label():
+    from spikefuse.detect.infer import best_drone_box
+
     output = {"boxes": torch.tensor([[0.0, 0.0, 10.0, 10.0], [5.0, 6.0, 9.0, 16.0],
                                      [1.0, 1.0, 2.0, 2.0]]),
               "scores": torch.tensor([0.9, 0.7, 0.6]),
               "labels": torch.tensor([0, 1, 1])}
-    score, box = detect_cmd.best_drone_box(output)
+    score, box = best_drone_box(output)
     assert score == pytest.approx(0.7)
-    assert box == pytest.approx((5.0, 6.0, 4.0, 10.0))
+    assert box == pytest.approx((5.0, 6.0, 9.0, 16.0))
     empty = {"boxes": torch.zeros((0, 4)), "scores": torch.zeros(0),
              "labels": torch.zeros(0, dtype=torch.int64)}
-    score, box = detect_cmd.best_drone_box(empty)
+    score, box = best_drone_box(empty)
     assert box is None and np.isnan(score)

@@ -1,0 +1,132 @@
+"""Running a detector on frames: the top drone box per frame, the shipped default, latency.
+
+The shipped default detector is ``spikefuse/detect/checkpoints/fcos_tiny_default.pt`` (a
+:func:`~spikefuse.detect.save_detector` file, trained by ``configs/detector/default.yaml``);
+:func:`default_checkpoint` finds it and says how to make one when it is missing.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from spikefuse.detect.zoo import load_detector
+from spikefuse.fusion.timeline import Detection
+
+DRONE_LABEL = 1
+"""The class index of a drone in every zoo detector (0 is the background)."""
+
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "fcos_tiny_default.pt"
+"""Where the shipped default detector lives (inside the package)."""
+
+TRAIN_COMMAND = "python train/train.py fit --config configs/detector/default.yaml"
+"""The command that trains the default detector (see the config's header for the data)."""
+
+
+def default_checkpoint() -> Path:
+    """The shipped default detector's file.
+
+    Raises:
+        ValueError: when it is missing, saying how to train one.
+    """
+    if DEFAULT_CHECKPOINT.is_file():
+        return DEFAULT_CHECKPOINT
+    raise ValueError(f"the default detector checkpoint {DEFAULT_CHECKPOINT} is missing; train "
+                     f"one with\n  {TRAIN_COMMAND}\nand pass it with --detector/--checkpoint")
+
+
+def best_drone_box(output: dict) -> tuple[float, tuple[float, float, float, float] | None]:
+    """The top-scoring drone detection of one image's output.
+
+    Args:
+        output: a torchvision detection output (``boxes`` x1, y1, x2, y2 px; ``scores``;
+            ``labels``).
+
+    Returns:
+        ``(score, (x0, y0, x1, y1))`` of the best box with label 1, or ``(nan, None)`` when
+        there is none.
+    """
+    keep = output["labels"] == DRONE_LABEL
+    if not bool(keep.any()):
+        return float("nan"), None
+    scores = output["scores"][keep]
+    k = int(torch.argmax(scores))
+    x0, y0, x1, y1 = (float(v) for v in output["boxes"][keep][k])
+    return float(scores[k]), (x0, y0, x1, y1)
+
+
+def rgb_to_tensor(rgb: np.ndarray) -> torch.Tensor:
+    """uint8 ``(H, W, 3)`` RGB → float ``(3, H, W)`` in ``[0, 1]``.
+
+    Raises:
+        ValueError: for another shape or dtype.
+    """
+    a = np.asarray(rgb)
+    if a.ndim != 3 or a.shape[2] != 3 or a.dtype != np.uint8:
+        raise ValueError(f"a frame must be uint8 (H, W, 3) RGB; got {a.dtype} {a.shape}")
+    return torch.from_numpy(np.ascontiguousarray(a)).permute(2, 0, 1).float().div_(255.0)
+
+
+class FrameDetector:
+    """A detector as the fusion uses it: RGB frame in, :class:`Detection` out.
+
+    Args:
+        model: a zoo detector (``nn.Module``); put in evaluation mode.
+        score_threshold: a frame has a drone iff its top drone score is ≥ this.
+        threads: torch intra-op threads while detecting (``None``: leave as is).
+    """
+
+    def __init__(self, model: nn.Module, score_threshold: float = 0.5,
+                 threads: int | None = None) -> None:
+        if not (np.isfinite(score_threshold) and 0.0 <= score_threshold <= 1.0):
+            raise ValueError(f"score_threshold must be in [0, 1]; got {score_threshold!r}")
+        if threads is not None and int(threads) < 1:
+            raise ValueError(f"threads must be ≥ 1; got {threads!r}")
+        self.model = model.eval()
+        self.score_threshold = float(score_threshold)
+        self.threads = threads
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path | None = None, score_threshold: float = 0.5,
+                        threads: int | None = None) -> FrameDetector:
+        """Loads a checkpoint (``None``: the shipped default) safely (``weights_only``)."""
+        return cls(load_detector(None, default_checkpoint() if path is None else path),
+                   score_threshold, threads)
+
+    def __call__(self, rgb: np.ndarray) -> Detection:
+        """Detects on one uint8 ``(H, W, 3)`` RGB frame."""
+        old = torch.get_num_threads()
+        if self.threads is not None:
+            torch.set_num_threads(int(self.threads))
+        try:
+            with torch.inference_mode():
+                out = self.model([rgb_to_tensor(rgb)])[0]
+        finally:
+            if self.threads is not None:
+                torch.set_num_threads(old)
+        score, box = best_drone_box(out)
+        found = box is not None and score >= self.score_threshold
+        return Detection(bool(found), box, 0.0 if np.isnan(score) else score)
+
+    def measure_latency_ms(self, size: tuple[int, int], repeats: int = 5,
+                           warmup: int = 1) -> float:
+        """Median wall-clock latency (ms) of one frame of ``size = (W, H)`` on this host."""
+        if repeats < 1:
+            raise ValueError("repeats must be ≥ 1")
+        rgb = np.random.default_rng(0).integers(0, 256, (size[1], size[0], 3), dtype=np.uint8)
+        for _ in range(warmup):
+            self(rgb)
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            self(rgb)
+            times.append((time.perf_counter() - t0) * 1e3)
+        return float(np.median(times))
+
+
+__all__ = ["DEFAULT_CHECKPOINT", "DRONE_LABEL", "TRAIN_COMMAND", "FrameDetector",
+           "best_drone_box", "default_checkpoint", "rgb_to_tensor"]
