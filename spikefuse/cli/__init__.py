@@ -18,6 +18,8 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("simulate", "spikefuse.cli.simulate_cmd", "simulate a predator–prey run to an HDF5 recording"),
     ("dataset", "spikefuse.cli.dataset_cmd", "simulate many runs with frame labels for training"),
     ("detect", "spikefuse.cli.detect_cmd", "run a frame detector over a video, write drone boxes"),
+    ("track", "spikefuse.cli.track_cmd",
+     "SNN, CNN and fused localization on one latency-true clock: table, CSV, video"),
     ("demo", "spikefuse.cli.demo_cmd", "the built-in end-to-end demo"),
 )
 

@@ -27,7 +27,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=None,
                         help="output CSV (default: <input name>.filter.csv in the current folder)")
     parser.add_argument("--video", default=None, help="also write the layers as an .mp4 video")
-    parser.add_argument("--config", default=None,
+    add_filter_config_arguments(parser)
+    parser.add_argument("--path", choices=("auto", "sparse", "bitset", "dense"), default="auto",
+                        help="evaluation path of the streaming filter (all give equal outputs)")
+    parser.add_argument("--sensor-size", type=int, nargs=2, metavar=("W", "H"), default=None,
+                        help=".npy/.npz inputs: sensor size (default: from the file or the events)")
+    parser.add_argument("--max-epochs", type=int, default=None, help="stop after this many")
+    parser.add_argument("--video-fps", type=float, default=30.0, help="video frame rate (30)")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+
+
+def add_filter_config_arguments(parser: argparse.ArgumentParser, config_flag: str = "--config"
+                                ) -> None:
+    """The options :func:`build_config` reads (shared by ``filter`` and ``track``)."""
+    parser.add_argument(config_flag, dest="config", default=None,
                         help="JSON file of FilterConfig fields (e.g. calibrated tables); the "
                              "options below override it")
     parser.add_argument("--epoch-ms", type=float, default=None, help="epoch in ms (3.78)")
@@ -40,13 +53,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="events layer 1 counts (both)")
     parser.add_argument("--no-binarize", action="store_true",
                         help="count every event, not only the first per pixel and epoch")
-    parser.add_argument("--path", choices=("auto", "sparse", "bitset", "dense"), default="auto",
-                        help="evaluation path of the streaming filter (all give equal outputs)")
-    parser.add_argument("--sensor-size", type=int, nargs=2, metavar=("W", "H"), default=None,
-                        help=".npy/.npz inputs: sensor size (default: from the file or the events)")
-    parser.add_argument("--max-epochs", type=int, default=None, help="stop after this many")
-    parser.add_argument("--video-fps", type=float, default=30.0, help="video frame rate (30)")
-    parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
 
 
 def build_config(args: argparse.Namespace, sensor_size: tuple[int, int]):

@@ -1,0 +1,225 @@
+"""``spikefuse track INPUT``: SNN-only, CNN-only and fused localization on one clock.
+
+Reads a recording or a video (events emulated from the video's frames, the camera taken as
+static: zero self-velocity), runs the ego-motion filter per epoch, the detector on the frames
+the CNN engine picks (with ``--cnn-latency-ms``, or the detector's latency measured on this
+host), and Algorithm 2 (:func:`spikefuse.fusion.track.track_recording`). Prints a table of the
+three streams' metrics when there is ground truth (a recording's, or a video's labels:
+``--labels`` or the drone-videos layout), writes a CSV of every output —
+``stream, t_us, found, x, y, latency_us, source, suspicion`` (µs, px; source and suspicion for
+the fused stream) — and an annotated video: events of the last frame interval over the dimmed
+frame, the SNN point (yellow), the CNN box (green), the fused point (red cross) and the
+suspicion trace. Existing outputs are refused unless ``--overwrite``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import time
+from pathlib import Path
+
+from spikefuse.cli.filter_cmd import add_filter_config_arguments, build_config
+from spikefuse.cli.outputs import check_output, mp4_writer, staged_outputs
+
+HELP = "localize with SNN, CNN and their fusion on one latency-true clock; table, CSV, video"
+
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv")
+CSV_COLUMNS = ("stream", "t_us", "found", "x", "y", "latency_us", "source", "suspicion")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("input", help="recording (.h5, .aedat4, …) or video (.mp4, .avi, …)")
+    parser.add_argument("--labels", default=None,
+                        help="video input: a drone-videos label CSV (default: the layout's "
+                             "labels/<name>.csv when present)")
+    parser.add_argument("--detector", default=None,
+                        help="detector checkpoint (default: the shipped one)")
+    parser.add_argument("--score-threshold", type=float, default=0.5,
+                        help="a drone box counts at or above this score (0.5)")
+    parser.add_argument("--cnn-latency-ms", type=float, default=None,
+                        help="CNN latency per inference (default: measured on this host)")
+    parser.add_argument("--snn-latency-ms", type=float, default=None,
+                        help="SNN latency per epoch (default: measured on this host)")
+    parser.add_argument("--schedule", choices=("adaptive", "fixed", "max_rate", "on_demand"),
+                        default="adaptive", help="the fused system's CNN schedule (adaptive)")
+    parser.add_argument("--cnn-period-ms", type=float, default=None,
+                        help="fixed period / adaptive close-prey period (default 50 epochs)")
+    parser.add_argument("--anchor-radius-px", type=float, default=None,
+                        help="SNN–CNN consistency radius (default: the FusionConfig default)")
+    parser.add_argument("--snn-radius-px", type=float, default=None,
+                        help="SNN–SNN consistency radius (default: the FusionConfig default)")
+    parser.add_argument("--radius-px", type=float, default=50.0, help="accuracy radius (50)")
+    parser.add_argument("--event-mode", choices=("dvs", "diff"), default="dvs",
+                        help="video input: DVS emulation or frame differencing (dvs)")
+    parser.add_argument("--max-frames", type=int, default=None, help="video input: frames read")
+    add_filter_config_arguments(parser, "--filter-config")
+    parser.add_argument("--out", default=None,
+                        help="output CSV (default: <input name>.track.csv here)")
+    parser.add_argument("--video", default=None,
+                        help="annotated video (default: <input name>.track.mp4 here)")
+    parser.add_argument("--no-video", action="store_true", help="skip the annotated video")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+
+
+def _open_input(args: argparse.Namespace):
+    from spikefuse.events import open_recording
+
+    src = Path(args.input)
+    if src.suffix.lower() in VIDEO_SUFFIXES:
+        return open_recording(src, mode=args.event_mode,
+                              labels="auto" if args.labels is None else args.labels,
+                              max_frames=args.max_frames)
+    if args.labels is not None:
+        raise ValueError("--labels is for video inputs; a recording carries its ground truth")
+    if args.max_frames is not None:
+        raise ValueError("--max-frames is for video inputs")
+    return open_recording(src)
+
+
+def format_table(reports: dict) -> str:
+    """The three streams' metrics as an aligned text table."""
+    cols = ("stream", "outputs", "accuracy", "tracking_accuracy", "recall", "false_alarm_rate",
+            "median_error_px", "throughput_hz", "median_latency_ms")
+    rows = [r.row() for r in reports.values()]
+
+    def cell(v) -> str:
+        if isinstance(v, float):
+            return "nan" if math.isnan(v) else f"{v:.3f}" if abs(v) < 10 else f"{v:.1f}"
+        return str(v)
+
+    table = [list(cols)] + [[cell(r[c]) for c in cols] for r in rows]
+    widths = [max(len(row[i]) for row in table) for i in range(len(cols))]
+    return "\n".join("  ".join(v.rjust(w) for v, w in zip(row, widths, strict=True))
+                     for row in table)
+
+
+def _annotated_frames(rec, result, fps: float):
+    """BGR frames: dimmed RGB, events since the previous frame, the three outputs."""
+    import cv2
+    import numpy as np
+
+    streams = result.streams()
+    snn, cnn_runs = streams["snn"], result.fused_timeline.cnn_runs
+    fused = streams["fused"].arrays()
+    w, h = rec.sensor_size
+    frames = rec.frames
+    t_frames = np.asarray(frames.t_us, dtype=np.int64)
+    period = int(round(1e6 / fps))
+    for ep in rec.iter_epochs(period, t_start_us=int(t_frames[0])):
+        t = ep.t_end_us
+        i = int(np.searchsorted(t_frames, t, side="right") - 1)
+        rgb = np.asarray(frames.values[max(i, 0)])
+        img = (cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR) * 0.5).astype(np.uint8)
+        ev = ep.events
+        if ev.size:
+            on = ev["p"] > 0
+            img[ev["y"][on], ev["x"][on]] = (255, 255, 255)
+            img[ev["y"][~on], ev["x"][~on]] = (255, 128, 0)
+        j = snn.latest_at(t)
+        if j >= 0 and snn.found[j]:
+            x, y = snn.position[j]
+            cv2.circle(img, (int(x), int(y)), 6, (0, 255, 255), 1)
+        done = [r for r in cnn_runs if r.available_t_us <= t]
+        if done and done[-1].found and done[-1].box is not None:
+            x0, y0, x1, y1 = (int(round(v)) for v in done[-1].box)
+            cv2.rectangle(img, (x0, y0), (x1, y1), (0, 255, 0), 2)
+        f = int(np.searchsorted(fused["t_us"], t, side="right") - 1)
+        if f >= 0 and fused["found"][f]:
+            x, y = fused["position"][f]
+            cv2.drawMarker(img, (int(x), int(y)), (0, 0, 255), cv2.MARKER_CROSS, 14, 2)
+        # suspicion trace over the last 2 s along the bottom
+        lo = np.searchsorted(fused["t_us"], t - 2_000_000)
+        trace = fused["suspicion"][lo:f + 1] if f >= 0 else np.zeros(0)
+        if trace.size > 1:
+            top = max(12, int(trace.max()))
+            xs = np.linspace(0, w - 1, trace.size).astype(np.int32)
+            ys = (h - 4 - trace / top * (h // 6)).astype(np.int32)
+            cv2.polylines(img, [np.stack([xs, ys], 1)], False, (0, 0, 255), 1)
+        cv2.putText(img, f"{t / 1e6:6.2f} s", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                    (255, 255, 255), 1, cv2.LINE_AA)
+        yield img
+
+
+def run(args: argparse.Namespace) -> int:
+    from spikefuse.detect.infer import FrameDetector
+    from spikefuse.fusion import CnnSchedule, FusionConfig
+    from spikefuse.fusion.track import track_recording
+
+    src = Path(args.input)
+    out_path = Path(args.out) if args.out else Path.cwd() / f"{src.stem}.track.csv"
+    check_output(out_path, args.overwrite, (".csv",))
+    video_path = None
+    if not args.no_video:
+        video_path = Path(args.video) if args.video else Path.cwd() / f"{src.stem}.track.mp4"
+        check_output(video_path, args.overwrite, (".mp4",))
+        if video_path.resolve() == out_path.resolve():
+            raise ValueError("--out and --video must be different files")
+    elif args.video is not None:
+        raise ValueError("--video and --no-video exclude each other")
+    for name in ("cnn_latency_ms", "snn_latency_ms", "cnn_period_ms"):
+        v = getattr(args, name)
+        if v is not None and not (math.isfinite(v) and v > (0 if name != "snn_latency_ms"
+                                                             else -1e-12)):
+            raise ValueError(f"--{name.replace('_', '-')} must be a positive number; got {v}")
+    if not args.radius_px > 0:
+        raise ValueError("--radius-px must be > 0")
+    if args.max_frames is not None and args.max_frames < 1:
+        raise ValueError("--max-frames must be ≥ 1")
+
+    detector = FrameDetector.from_checkpoint(args.detector, args.score_threshold)
+    fusion_kwargs = {k: getattr(args, k) for k in ("anchor_radius_px", "snn_radius_px")
+                     if getattr(args, k) is not None}
+    fusion = FusionConfig(**fusion_kwargs)
+    start = time.perf_counter()
+    with _open_input(args) as rec:
+        if rec.frames is None:
+            raise ValueError(f"{src}: has no RGB frames for the CNN")
+        cfg = build_config(args, rec.sensor_size)
+        sched_kwargs = {"mode": args.schedule}
+        if args.cnn_period_ms is not None:
+            sched_kwargs["period_us"] = int(round(args.cnn_period_ms * 1000))
+        schedule = CnnSchedule(**sched_kwargs)
+        if args.cnn_latency_ms is None:
+            latency_ms = detector.measure_latency_ms(rec.sensor_size)
+            how = "measured on this host"
+        else:
+            latency_ms, how = float(args.cnn_latency_ms), "given"
+        snn_lat = None if args.snn_latency_ms is None else int(round(args.snn_latency_ms * 1e3))
+        result = track_recording(rec, cfg, detector, int(round(latency_ms * 1000)), fusion,
+                                 schedule, snn_lat, args.radius_px)
+        with staged_outputs(out_path, video_path) as (tmp_csv, tmp_video):
+            with tmp_csv.open("w", newline="") as fh:
+                table = csv.writer(fh)
+                table.writerow(CSV_COLUMNS)
+                for name, stream in result.streams().items():
+                    a = stream.arrays()
+                    fused = name == "fused"
+                    for k in range(len(stream)):
+                        x, y = a["position"][k]
+                        table.writerow([name, int(a["t_us"][k]), int(a["found"][k]),
+                                        f"{x:.2f}", f"{y:.2f}", int(a["latency_us"][k]),
+                                        int(a["source"][k]) if fused else "",
+                                        int(a["suspicion"][k]) if fused else ""])
+            if tmp_video is not None:
+                fps = float((rec.provenance or {}).get("fps", 30.0) or 30.0)
+                writer = mp4_writer(tmp_video, fps, rec.sensor_size, video_path)
+                try:
+                    for img in _annotated_frames(rec, result, fps):
+                        writer.write(img)
+                finally:
+                    writer.release()
+    wall = time.perf_counter() - start
+    n_ep = result.snn.epoch_end_us.size
+    print(f"{src.name}: {n_ep} epochs of {cfg.epoch_us} µs; CNN latency {latency_ms:.1f} ms "
+          f"({how}), SNN latency {result.snn_latency_us / 1000:.3f} ms; fused schedule "
+          f"{schedule.mode}: {len(result.fused_timeline.cnn_runs)} CNN runs, CNN-only: "
+          f"{len(result.cnn_timeline.cnn_runs)}")
+    if result.reports is None:
+        print("no ground truth: no scores (pass --labels for a video)")
+    else:
+        print(format_table(result.reports))
+    print(f"{wall:.1f} s in all; wrote {out_path}"
+          + (f" and {video_path}" if video_path is not None else ""))
+    return 0

@@ -1,0 +1,200 @@
+"""Offline tracking of a recording or video: SNN-only, CNN-only and fused streams, scored.
+
+:func:`track_recording` runs the :class:`~spikefuse.snn.StreamingFilter` over every epoch
+(timing each epoch on this host), then two timelines over the same SNN outputs and frames:
+
+- the **fused system**: the CNN on its schedule (default adaptive with the on-demand trigger),
+  Algorithm 2 once per epoch — its ``"snn"`` and ``"fused"`` streams are reported;
+- the **CNN-only system**: the same CNN at its maximum rate (``max_rate``), its ``"cnn"``
+  stream reported as CNN-only.
+
+The detector runs only on the frames the engines pick, each frame at most once (a cache is
+shared by both timelines). Latencies are simulated on one clock: the CNN's is given or
+measured on this host, the SNN's is the measured median per-epoch processing time unless given.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from spikefuse.events.recording import Recording
+from spikefuse.fusion.timeline import CnnSchedule, Detection, FusionTimeline, run_timeline
+from spikefuse.fusion.tracker import FusionConfig
+from spikefuse.metrics import StreamReport, report_stream
+from spikefuse.snn.config import FilterConfig
+from spikefuse.snn.streaming import StreamingFilter
+
+
+@dataclass(frozen=True)
+class SnnRun:
+    """The filter's outputs over a recording.
+
+    Attributes:
+        epoch_end_us: epoch ends, µs ``(N,)``.
+        found: ``(N,)`` bool.
+        position: ``(N, 2)`` px.
+        epoch_ms: measured processing time per epoch on this host, ms ``(N,)``.
+    """
+
+    epoch_end_us: np.ndarray
+    found: np.ndarray
+    position: np.ndarray
+    epoch_ms: np.ndarray
+
+
+def run_filter(recording: Recording, cfg: FilterConfig, max_epochs: int | None = None) -> SnnRun:
+    """Runs the streaming filter over a recording, timing each epoch.
+
+    Args:
+        recording: the recording (sensor size must match ``cfg``).
+        cfg: the filter settings (``cfg.epoch_us`` is the epoch).
+        max_epochs: stop after this many epochs.
+
+    Returns:
+        The :class:`SnnRun`.
+    """
+    filt = StreamingFilter(cfg)
+    filt.warm_up()
+    ends, found, pos, ms = [], [], [], []
+    it = filt.run(recording)
+    t0 = time.perf_counter()
+    for t_end, out in it:
+        t1 = time.perf_counter()
+        ends.append(t_end)
+        found.append(bool(out.found))
+        pos.append((float(out.position[0]), float(out.position[1])))
+        ms.append((t1 - t0) * 1e3)
+        if max_epochs is not None and len(ends) >= max_epochs:
+            break
+        t0 = time.perf_counter()
+    return SnnRun(np.asarray(ends, dtype=np.int64), np.asarray(found, dtype=bool),
+                  np.asarray(pos, dtype=np.float64).reshape(-1, 2),
+                  np.asarray(ms, dtype=np.float64))
+
+
+class CachedFrameDetector:
+    """Runs a frame detector on a recording's frames by index, once per frame.
+
+    Args:
+        recording: the recording with ``frames`` (a sample-and-hold series of RGB frames).
+        detect: ``detect(rgb uint8 (H, W, 3)) -> Detection``.
+    """
+
+    def __init__(self, recording: Recording, detect: Callable[[np.ndarray], Detection]) -> None:
+        if recording.frames is None:
+            raise ValueError("the recording has no RGB frames for the CNN")
+        self.frames = recording.frames
+        self.detect = detect
+        self.cache: dict[int, Detection] = {}
+        self.busy_s = 0.0
+
+    @property
+    def frame_t_us(self) -> np.ndarray:
+        """Capture times of the frames, µs."""
+        return np.asarray(self.frames.t_us, dtype=np.int64)
+
+    def __call__(self, index: int) -> Detection:
+        i = int(index)
+        if i not in self.cache:
+            rgb = np.asarray(self.frames.values[i])
+            t0 = time.perf_counter()
+            self.cache[i] = self.detect(rgb)
+            self.busy_s += time.perf_counter() - t0
+        return self.cache[i]
+
+
+@dataclass(frozen=True)
+class TrackResult:
+    """Everything :func:`track_recording` produced.
+
+    Attributes:
+        snn: the filter's outputs.
+        fused_timeline: the fused system's timeline (``streams["snn"]``, ``["fused"]``,
+            its own ``["cnn"]`` on the fused schedule, ``cnn_runs``).
+        cnn_timeline: the CNN-only system's timeline (``streams["cnn"]``).
+        reports: ``{"snn", "cnn", "fused"}`` → :class:`~spikefuse.metrics.StreamReport`
+            (``None`` without ground truth).
+        cnn_latency_us: the CNN latency used.
+        snn_latency_us: the SNN latency used.
+        duration_us: the span of the epochs.
+    """
+
+    snn: SnnRun
+    fused_timeline: FusionTimeline
+    cnn_timeline: FusionTimeline
+    reports: dict[str, StreamReport] | None
+    cnn_latency_us: int
+    snn_latency_us: int
+    duration_us: int
+
+    def streams(self) -> dict[str, Any]:
+        """The three reported streams: SNN-only, CNN-only (max rate), fused."""
+        return {"snn": self.fused_timeline.streams["snn"],
+                "cnn": self.cnn_timeline.streams["cnn"],
+                "fused": self.fused_timeline.streams["fused"]}
+
+
+def track_recording(
+    recording: Recording,
+    filter_config: FilterConfig,
+    detect: Callable[[np.ndarray], Detection],
+    cnn_latency_us: int,
+    fusion: FusionConfig | None = None,
+    schedule: CnnSchedule | None = None,
+    snn_latency_us: int | None = None,
+    radius_px: float = 50.0,
+    max_epochs: int | None = None,
+) -> TrackResult:
+    """Runs and scores the three pipelines on one recording (module notes).
+
+    Args:
+        recording: events, frames and (for scores) ground truth.
+        filter_config: the filter (its sensor must match the recording).
+        detect: the CNN on one RGB frame.
+        cnn_latency_us: CNN latency per inference, µs (> 0).
+        fusion: Algorithm 2's settings.
+        schedule: the fused system's CNN schedule.
+        snn_latency_us: SNN latency per epoch, µs; ``None``: the measured median.
+        radius_px: accuracy radius, px.
+        max_epochs: stop after this many epochs.
+
+    Returns:
+        The :class:`TrackResult`.
+    """
+    if not cnn_latency_us > 0:
+        raise ValueError(f"cnn_latency_us must be > 0; got {cnn_latency_us!r}")
+    snn = run_filter(recording, filter_config, max_epochs)
+    if snn.epoch_end_us.size == 0:
+        raise ValueError("the recording holds no epoch of events")
+    if snn_latency_us is None:
+        snn_latency_us = int(round(float(np.median(snn.epoch_ms)) * 1000))
+    cached = CachedFrameDetector(recording, detect)
+    frames = cached.frame_t_us
+    start = int(snn.epoch_end_us[0]) - int(filter_config.epoch_us)
+    common = dict(snn_latency_us=int(snn_latency_us), start_us=start)
+    fused_tl = run_timeline(snn.epoch_end_us, snn.found, snn.position, frames, cached,
+                            int(cnn_latency_us), fusion, schedule, **common)
+    cnn_tl = run_timeline(snn.epoch_end_us, snn.found, snn.position, frames, cached,
+                          int(cnn_latency_us), fusion,
+                          CnnSchedule(mode="max_rate", trigger_on_suspicion=False), **common)
+    duration = int(snn.epoch_end_us[-1] - start)
+    reports = None
+    truth = recording.ground_truth
+    if truth is not None and len(truth):
+        streams = {"snn": fused_tl.streams["snn"], "cnn": cnn_tl.streams["cnn"],
+                   "fused": fused_tl.streams["fused"]}
+        reports = {}
+        for name, stream in streams.items():
+            a = stream.arrays()
+            reports[name] = report_stream(name, a["t_us"], a["position"], a["found"],
+                                          a["latency_us"], truth, radius_px, duration)
+    return TrackResult(snn, fused_tl, cnn_tl, reports, int(cnn_latency_us), int(snn_latency_us),
+                       duration)
+
+
+__all__ = ["CachedFrameDetector", "SnnRun", "TrackResult", "run_filter", "track_recording"]

@@ -1,0 +1,93 @@
+"""``spikefuse track`` end to end on a tiny labelled video."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from spikefuse.cli import main, track_cmd
+from spikefuse.detect import build_detector, save_detector
+
+W, H, FPS, N = 96, 64, 30.0, 24
+
+
+@pytest.fixture
+def labelled_video(tmp_path):
+    root = tmp_path / "videos-root"
+    (root / "videos").mkdir(parents=True)
+    (root / "labels").mkdir()
+    path = root / "videos" / "V_DRONE_001.mp4"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), FPS, (W, H))
+    rows = []
+    for k in range(N):
+        frame = np.full((H, W, 3), 200, np.uint8)
+        x = 8 + 3 * k
+        frame[24:34, x:x + 10] = 20
+        writer.write(frame)
+        rows.append([k, 1, x, 24, 10, 10])
+    writer.release()
+    with (root / "labels" / "V_DRONE_001.csv").open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["frame", "present", "x", "y", "w", "h"])
+        w.writerows(rows)
+    return path
+
+
+@pytest.fixture
+def checkpoint(tmp_path):
+    torch.manual_seed(0)
+    kwargs = {"min_size": 64, "max_size": 96, "score_thresh": 0.0}
+    return save_detector(build_detector("fcos_tiny", **kwargs), tmp_path / "tiny.pt",
+                         "fcos_tiny", **kwargs)
+
+
+def test_track_video_writes_three_streams(tmp_path, labelled_video, checkpoint, capsys):
+    out = tmp_path / "t.csv"
+    video = tmp_path / "t.mp4"
+    rc = main(["track", str(labelled_video), "--detector", str(checkpoint),
+               "--score-threshold", "0", "--cnn-latency-ms", "40", "--snn-latency-ms", "0.5",
+               "--epoch-ms", "5", "--out", str(out), "--video", str(video)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    lines = text.splitlines()
+    for name in ("snn", "cnn", "fused"):
+        assert any(line.split()[:1] == [name] for line in lines), text
+    with out.open() as fh:
+        rows = list(csv.DictReader(fh))
+    by = {s: [r for r in rows if r["stream"] == s] for s in ("snn", "cnn", "fused")}
+    assert len(by["snn"]) == len(by["fused"]) > 100  # 0.8 s of 5 ms epochs
+    assert by["cnn"], "the CNN-only engine ran"
+    # the CNN-only system runs at its maximum rate: one result per 40 ms at most
+    t_cnn = np.array([int(r["t_us"]) for r in by["cnn"]])
+    assert t_cnn[0] >= 40_000 and np.all(np.diff(t_cnn) >= 40_000)
+    assert all(int(r["latency_us"]) >= 40_000 for r in by["cnn"])
+    assert all(int(r["latency_us"]) == 500 for r in by["snn"])
+    assert {r["source"] for r in by["fused"]} <= {"0", "1", "2"}
+    cap = cv2.VideoCapture(str(video))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) >= N - 2
+    cap.release()
+
+
+def _run(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="spikefuse track")
+    track_cmd.add_arguments(parser)
+    return track_cmd.run(parser.parse_args(argv))
+
+
+def test_track_refuses_bad_options(tmp_path, labelled_video, checkpoint, capsys):
+    with pytest.raises(ValueError, match="cnn-latency-ms"):
+        _run([str(labelled_video), "--detector", str(checkpoint),
+              "--cnn-latency-ms", "-1", "--out", str(tmp_path / "x.csv"), "--no-video"])
+    with pytest.raises(ValueError, match="no such checkpoint"):
+        _run([str(labelled_video), "--detector", str(tmp_path / "none.pt"),
+              "--out", str(tmp_path / "x.csv"), "--no-video"])
+    assert main(["track", str(labelled_video), "--detector", str(checkpoint), "--labels",
+                 str(tmp_path / "missing.csv"), "--out", str(tmp_path / "x.csv"),
+                 "--no-video"]) != 0
+    assert "missing.csv" in capsys.readouterr().err
+    assert not (tmp_path / "x.csv").exists()
