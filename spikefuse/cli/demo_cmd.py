@@ -1,139 +1,194 @@
-"""``spikefuse demo``: the built-in end-to-end run of the event pipeline.
+"""``spikefuse demo``: the built-in closed-loop chase, CNN-only against fused.
 
-1. Renders built-in synthetic recordings (:mod:`spikefuse.snn.synthetic`): a textured scene swept
-   by a known self-velocity, prey-free for calibration, and one with a small fast target.
-2. Writes the target recording in the project's HDF5 format and inspects it.
-3. Calibrates the filter's velocity and depth tables on the prey-free recordings.
-4. Streams the HDF5 recording epoch by epoch through the event-driven filter with the default,
-   the calibrated, and no velocity inhibition, and scores each against the ground truth.
-5. Writes the per-epoch CSV and the layers video of the calibrated filter
-   (``spikefuse filter``).
+1. Loads the shipped default detector (:func:`spikefuse.detect.infer.default_checkpoint`) and
+   measures its latency on this host at the sim's frame size (or takes ``--cnn-latency-ms``).
+2. Flies the same chase twice in a default world (sparse forest, a zigzagging prey): once
+   steering on the CNN alone (run at its maximum rate), once on the fusion (the SNN every
+   epoch, the CNN on the adaptive schedule with the on-demand trigger) — the simulator renders
+   the frames and emulates the events and IMU as the predator moves.
+3. Prints the comparison table (time with the prey in view, escapes, distances, accuracy and
+   tracking accuracy of the steering stream, throughput, latency) and writes to the output
+   folder: ``results.csv``, ``paths.png`` and ``distance.png`` (like the paper's Fig. 6),
+   ``accuracy_latency.png`` (like Fig. 7) and ``chase_fused.mp4`` (the fused run's frames with
+   events, SNN point, CNN box, fused point and suspicion).
 
-Every figure it prints is measured in the run.
+Every figure it prints is measured in the run. ``--oracle`` replaces the detector by the ground
+truth (a stand-in for trying the loop without a checkpoint; its CNN figures are not a
+detector's).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import csv
 import time
 from pathlib import Path
 
-HELP = "the built-in end-to-end demo"
+HELP = "the built-in closed-loop chase: CNN-only against fused, table, plots and video"
 
-_OUTPUTS = ("scene.h5", "filter_config.json", "outputs.csv", "layers.mp4")
+_OUTPUTS = ("results.csv", "paths.png", "distance.png", "accuracy_latency.png",
+            "chase_fused.mp4")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
-    parser.add_argument("--seconds", type=float, default=1.0, help="recording length (1.0)")
-    parser.add_argument("--size", default="346x260", help="sensor WxH in px (346x260)")
-    parser.add_argument("--velocity", type=float, default=600.0,
-                        help="horizontal self-velocity of the scene in px/s (600)")
-    parser.add_argument("--radius", type=float, default=10.0,
-                        help="accuracy radius in px for this small sensor (10)")
+    parser.add_argument("--world", default="sparse-forest", help="world (sparse-forest)")
+    parser.add_argument("--trajectory", default="zigzag",
+                        choices=("straight", "sinusoid", "zigzag", "escape"),
+                        help="prey trajectory (zigzag)")
+    parser.add_argument("--seconds", type=float, default=4.0, help="chase length (4.0 s)")
+    parser.add_argument("--size", default="320x240", help="camera WxH in px (320x240)")
+    parser.add_argument("--prey-speed", type=float, default=3.0, help="prey speed (3 m/s)")
+    parser.add_argument("--prey-distance", type=float, default=6.0,
+                        help="prey start distance (6 m)")
+    parser.add_argument("--detector", default=None, help="detector checkpoint (the shipped one)")
+    parser.add_argument("--oracle", action="store_true",
+                        help="use the ground truth as the CNN (no checkpoint needed)")
+    parser.add_argument("--cnn-latency-ms", type=float, default=None,
+                        help="CNN latency (default: the detector's, measured on this host)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (0)")
     parser.add_argument("--overwrite", action="store_true",
-                        help="replace the outputs of an earlier demo in the folder")
+                        help="replace the outputs of an earlier run in --out")
 
 
 def _parse_size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
-        raise ValueError(f"--size must be WxH in px, e.g. 346x260; got {text!r}") from None
-    if w < 32 or h < 32:
-        raise ValueError(f"--size must be at least 32x32; got {text!r}")
+        raise ValueError(f"--size must look like 320x240; got {text!r}") from None
+    if not (32 <= w <= 1280 and 32 <= h <= 1024):
+        raise ValueError(f"--size must be between 32x32 and 1280x1024; got {text!r}")
     return w, h
 
 
 def run(args: argparse.Namespace) -> int:
-    from spikefuse.cli import main as cli_main
-    from spikefuse.cli.inspect_cmd import format_summary
-    from spikefuse.events import open_recording
-    from spikefuse.events.hdf5 import write_hdf5
-    from spikefuse.metrics import score_outputs
-    from spikefuse.snn import FilterConfig, StreamingFilter, calibrate
-    from spikefuse.snn.streaming import epoch_inputs
-    from spikefuse.snn.synthetic import SceneConfig, prey_free_scenes, render_scene
+    import numpy as np
+
+    from spikefuse.cli.outputs import mp4_writer
+    from spikefuse.sim.chase import ChaseConfig, oracle_detector, run_chase
+    from spikefuse.sim.chase_report import (
+        chase_row,
+        format_rows,
+        latency_accuracy_points,
+        plot_accuracy_latency,
+        plot_distance,
+        plot_paths,
+    )
+    from spikefuse.sim.simulate import SimConfig
+    from spikefuse.sim.trajectories import TrajectoryConfig
 
     width, height = _parse_size(args.size)
-    if not 0.1 <= args.seconds <= 60:
-        raise ValueError(f"--seconds must be in [0.1, 60]; got {args.seconds}")
+    if not 0.5 <= args.seconds <= 60:
+        raise ValueError(f"--seconds must be in [0.5, 60]; got {args.seconds}")
+    if args.cnn_latency_ms is not None and not args.cnn_latency_ms > 0:
+        raise ValueError("--cnn-latency-ms must be > 0")
+    if args.oracle and args.detector is not None:
+        raise ValueError("--oracle and --detector exclude each other")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     existing = [name for name in _OUTPUTS if (out / name).exists()]
     if existing and not args.overwrite:
         raise ValueError(f"{out} already holds {', '.join(existing)}; pass --overwrite to "
                          "replace them")
-    for name in existing:
-        (out / name).unlink()
-    duration_us = int(args.seconds * 1e6)
-    v = float(args.velocity)
     clock = time.perf_counter()
 
-    print(f"[1/5] rendering synthetic recordings at {width}×{height}, self-velocity {v:g} px/s")
-    scene = dict(width=width, height=height)
-    calib = prey_free_scenes([(v, 0.0), (0.5 * v, 0.0), (0.0, 0.5 * v)], seed=args.seed + 100,
-                             duration_us=min(duration_us, 400_000), **scene)
-    target = render_scene(SceneConfig(velocity_px_s=(v, 0.0), prey=True, seed=args.seed,
-                                      duration_us=duration_us, **scene))
+    if args.oracle:
+        detect, oracle, what = oracle_detector(), True, "ground truth (oracle stand-in)"
+        latency_ms = 63.0 if args.cnn_latency_ms is None else float(args.cnn_latency_ms)
+        how = "given" if args.cnn_latency_ms is not None else "assumed (oracle)"
+    else:
+        from spikefuse.detect.infer import FrameDetector, default_checkpoint
 
-    print("[2/5] writing the HDF5 recording")
-    h5 = write_hdf5(target.recording, out / "scene.h5")
-    with open_recording(h5) as rec:
-        print(format_summary({"path": str(h5), **rec.summary()}))
+        ckpt = Path(args.detector) if args.detector else default_checkpoint()
+        detect = FrameDetector.from_checkpoint(ckpt)
+        oracle, what = False, f"{ckpt.name}"
+        if args.cnn_latency_ms is None:
+            latency_ms = detect.measure_latency_ms((width, height))
+            how = "measured on this host"
+        else:
+            latency_ms, how = float(args.cnn_latency_ms), "given"
+    print(f"[1/3] detector: {what}; latency {latency_ms:.1f} ms ({how})")
 
-    print("[3/5] calibrating the inhibition tables on prey-free recordings")
-    base = FilterConfig(height=height, width=width)
-    calibrated = calibrate([s.recording for s in calib], base, quantile=0.99)
-    print(f"      velocity table {list(base.velocity_table)} -> "
-          f"{list(calibrated.velocity_table)}")
-    (out / "filter_config.json").write_text(json.dumps(calibrated.to_dict(), indent=2))
+    sim = SimConfig(world=args.world, seconds=float(args.seconds), width=width, height=height,
+                    trajectory=TrajectoryConfig(kind=args.trajectory,
+                                                speed_m_s=float(args.prey_speed),
+                                                start_distance_m=float(args.prey_distance)),
+                    seed=int(args.seed))
+    results, rows, frames = {}, [], []
+    for mode in ("cnn", "fused"):
+        t0 = time.perf_counter()
+        on_frame = (lambda t, rgb: frames.append((t, rgb.copy()))) if mode == "fused" else None
+        res, ctl, rec = run_chase(sim, ChaseConfig(mode=mode, cnn_latency_ms=latency_ms,
+                                                   seed=args.seed),
+                                  detect, oracle=oracle, on_frame=on_frame)
+        results[mode] = res
+        rows.append(chase_row(res, world=args.world, trajectory=args.trajectory,
+                              seed=args.seed))
+        if mode == "fused":
+            fused_ctl, fused_rec = ctl, rec
+        print(f"[2/3] {mode:>5} chase: {args.seconds:g} s simulated in "
+              f"{time.perf_counter() - t0:.1f} s")
 
-    print("[4/5] streaming the recording through the filter")
-    variants = (
-        ("default tables", base, True),
-        ("calibrated tables", calibrated, True),
-        ("no velocity input", calibrated, False),
-    )
-    rows = []
-    with open_recording(h5) as rec:
-        for name, cfg, use_velocity in variants:
-            filt = StreamingFilter(cfg)
-            filt.warm_up()
-            t_end, positions, found = [], [], []
-            busy = 0.0
-            for ep, v_h, v_v, depth in epoch_inputs(rec, cfg.epoch_us):
-                if not use_velocity:
-                    v_h = v_v = 0.0
-                t0 = time.perf_counter()
-                res = filt.process_epoch(ep.events, v_h, v_v, depth)
-                busy += time.perf_counter() - t0
-                t_end.append(ep.t_end_us)
-                positions.append(res.position)
-                found.append(bool(res.found))
-            score = score_outputs(t_end, positions, found, rec.ground_truth,
-                                  radius_px=args.radius, duration_us=rec.duration_us)
-            rows.append((name, len(t_end) / busy, score))
+    with (out / "results.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    title = f"{args.world}, {args.trajectory} prey, seed {args.seed}"
+    plot_paths(results, out / "paths.png", title)
+    plot_distance(results, out / "distance.png", title)
+    points = {k: [latency_accuracy_points(r)[k] for r in results.values()]
+              for k in ("snn", "cnn", "fused")}
+    points["cnn"] = [latency_accuracy_points(results["cnn"])["cnn"]]
+    points["fused"] = [latency_accuracy_points(results["fused"])["fused"]]
+    plot_accuracy_latency(points, out / "accuracy_latency.png", title)
+    _write_video(out / "chase_fused.mp4", frames, fused_ctl, fused_rec, mp4_writer, np)
 
-    print("[5/5] writing the per-epoch CSV and the layers video (spikefuse filter)")
-    status = cli_main(["filter", str(h5), "--out", str(out / "outputs.csv"),
-                       "--video", str(out / "layers.mp4"),
-                       "--config", str(out / "filter_config.json")])
-    if status != 0:
-        return status
-
-    print()
-    print(f"event pipeline on {args.seconds:g} s at {width}×{height} "
-          f"({calibrated.epoch_us} µs epochs, accuracy within {args.radius:g} px)")
-    header = (f"{'filter':<20}{'outputs/s':>11}{'found':>8}{'accuracy':>10}{'recall':>8}"
-              f"{'median err px':>15}")
-    print(header)
-    print("-" * len(header))
-    for name, rate, s in rows:
-        print(f"{name:<20}{rate:>11,.0f}{s.outputs:>8}{s.accuracy:>10.1%}{s.recall:>8.1%}"
-              f"{s.median_error_px:>15.1f}")
-    print(f"\noutputs in {out}/: {', '.join(_OUTPUTS)}  ({time.perf_counter() - clock:.1f} s)")
+    print("[3/3] closed-loop chase, steering on CNN-only vs fused (measured in this run):")
+    print(format_rows(rows, ("mode", "in_view", "escapes", "min_distance_m",
+                             "final_distance_m", "accuracy", "tracking_accuracy",
+                             "throughput_hz", "median_latency_ms", "fused_latency_ms")))
+    print("streams of the fused run:")
+    print(format_rows([r.row() for r in results["fused"].reports.values()],
+                      ("stream", "outputs", "accuracy", "tracking_accuracy", "recall",
+                       "throughput_hz", "median_latency_ms")))
+    print(f"wrote {', '.join(_OUTPUTS)} to {out}/ in {time.perf_counter() - clock:.1f} s")
     return 0
 
+
+def _write_video(path: Path, frames, controller, recording, mp4_writer, np) -> None:
+    """The fused run's frames with its events and outputs drawn (see the module notes)."""
+    import cv2
+
+    if not frames:
+        return
+    tl = controller.timeline
+    snn, fused = tl.streams["snn"], tl.streams["fused"].arrays()
+    h, w = frames[0][1].shape[:2]
+    period = int(frames[1][0] - frames[0][0]) if len(frames) > 1 else 33_333
+    writer = mp4_writer(path, 1e6 / period, (w, h), path)
+    events = recording.events
+    try:
+        for t, rgb in frames:
+            img = (cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR) * 0.5).astype(np.uint8)
+            ev = events.slice_time(t - period, t) if hasattr(events, "slice_time") else None
+            if ev is not None and ev.size:
+                img[ev["y"], ev["x"]] = (255, 255, 255)
+            j = snn.latest_at(t)
+            if j >= 0 and snn.found[j]:
+                cv2.circle(img, (int(snn.position[j][0]), int(snn.position[j][1])), 6,
+                           (0, 255, 255), 1)
+            done = [r for r in tl.cnn_runs if r.available_t_us <= t]
+            if done and done[-1].found and done[-1].box is not None:
+                x0, y0, x1, y1 = (int(round(v)) for v in done[-1].box)
+                cv2.rectangle(img, (x0, y0), (x1, y1), (0, 255, 0), 2)
+            f = int(np.searchsorted(fused["t_us"], t, side="right") - 1)
+            if f >= 0 and fused["found"][f]:
+                x, y = fused["position"][f]
+                cv2.drawMarker(img, (int(x), int(y)), (0, 0, 255), cv2.MARKER_CROSS, 14, 2)
+            if f >= 0:
+                cv2.putText(img, f"{t / 1e6:5.2f} s  suspicion {int(fused['suspicion'][f])}",
+                            (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1,
+                            cv2.LINE_AA)
+            writer.write(img)
+    finally:
+        writer.release()

@@ -60,7 +60,8 @@ class ChaseConfig:
         hold_s: keep steering towards the last estimate this long after it was given, s.
         velocity_noise_percent: noise of the gyro-derived self-velocity (the paper's model).
         cnn_latency_ms: CNN latency per inference (ms, simulated time).
-        snn_latency_ms: SNN processing latency per epoch (ms).
+        snn_latency_ms: SNN processing latency per epoch (ms); ``None``: measured on this
+            host before the run (:func:`measure_filter_latency_ms`).
         schedule: the CNN schedule (``None``: ``max_rate`` for ``mode="cnn"``, else the
             adaptive schedule with the on-demand trigger).
         fusion: Algorithm 2's settings.
@@ -77,7 +78,7 @@ class ChaseConfig:
     hold_s: float = 0.3
     velocity_noise_percent: float = 0.0
     cnn_latency_ms: float = 63.0
-    snn_latency_ms: float = 0.0
+    snn_latency_ms: float | None = None
     schedule: CnnSchedule | None = None
     fusion: FusionConfig = field(default_factory=FusionConfig)
     seed: int = 0
@@ -89,6 +90,8 @@ class ChaseConfig:
                      "approach_speed_m_s", "hold_s", "velocity_noise_percent",
                      "cnn_latency_ms", "snn_latency_ms"):
             v = getattr(self, name)
+            if v is None and name == "snn_latency_ms":
+                continue
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number ≥ 0; got {v!r}")
         if not 0 < self.target_area_fraction <= 1:
@@ -106,6 +109,37 @@ class ChaseConfig:
         if self.mode == "cnn":
             return CnnSchedule(mode="max_rate", trigger_on_suspicion=False)
         return CnnSchedule(mode="adaptive", trigger_on_suspicion=True)
+
+
+def measure_filter_latency_ms(cfg: FilterConfig, events_per_s: float = 1.28e6,
+                              epochs: int = 30, seed: int = 0) -> float:
+    """Median host time (ms) of one filter epoch on uniform random events at the paper's
+    layer-1 rate (1.28 M events/s by default), after a warm-up.
+
+    Args:
+        cfg: the filter.
+        events_per_s: event rate of the synthetic epochs.
+        epochs: epochs timed.
+        seed: the events' seed.
+    """
+    import time
+
+    from spikefuse.events.types import make_events
+
+    rng = np.random.default_rng(seed)
+    n = max(1, int(events_per_s * cfg.epoch_us * 1e-6))
+    w, h = cfg.sensor_size
+    filt = StreamingFilter(cfg)
+    filt.warm_up()
+    times = []
+    for _ in range(epochs):
+        ev = make_events(np.zeros(n, np.int64), rng.integers(0, w, n), rng.integers(0, h, n),
+                         rng.integers(0, 2, n))
+        t0 = time.perf_counter()
+        filt.push(ev)
+        filt.end_epoch(1000.0, 500.0)
+        times.append((time.perf_counter() - t0) * 1e3)
+    return float(np.median(times))
 
 
 class _FrameHistory:
@@ -178,11 +212,15 @@ class ChaseController:
         self.width, self.height = filter_config.sensor_size
         self.frames = _FrameHistory()
         self.oracle = bool(oracle)
+        snn_ms = config.snn_latency_ms
+        if snn_ms is None:
+            snn_ms = measure_filter_latency_ms(filter_config)
+        self.snn_latency_ms = float(snn_ms)
         frame_detect = detect if self.oracle else (lambda payload: detect(payload[0]))
         self.timeline = FusionTimeline(
             self.frames, frame_detect, int(round(config.cnn_latency_ms * 1000)),
             config.fusion, config.resolved_schedule(),
-            snn_latency_us=int(round(config.snn_latency_ms * 1000)))
+            snn_latency_us=int(round(self.snn_latency_ms * 1000)))
         self.rng = np.random.default_rng(config.seed)
         self.last_tick_us: int | None = None
         self.commands: list[tuple[int, VelocityCommand, bool]] = []  # (t, command, searching)
@@ -267,8 +305,8 @@ class ChaseResult:
         predator_xy: predator positions (m, world, top view) per tick, ``(N, 2)``.
         prey_xy: prey positions at the same ticks, ``(N, 2)``.
         cnn_runs: CNN inferences run.
-        fused_latency_ms: the paper's fused latency (total latency of every SNN epoch and
-            CNN run, over the outputs of the steering stream's system), ms.
+        fused_latency_ms: the paper's fused latency: the total latency of every SNN epoch and
+            CNN run over the number of their outputs, ms.
         seconds: simulated duration.
     """
 
@@ -355,8 +393,7 @@ def score_chase(controller: ChaseController, recording: Recording, sim_config: A
     n_epochs = len(tl.streams["snn"])
     total = n_epochs * tl.snn_latency_us + len(tl.cnn_runs) * tl.cnn_latency_us
     mode = controller.config.mode
-    n_out = {"snn": n_epochs, "cnn": len(tl.cnn_runs),
-             "fused": n_epochs + len(tl.cnn_runs)}[mode]
+    n_out = n_epochs + len(tl.cnn_runs)
     return ChaseResult(
         mode=mode, reports=reports, in_view_fraction=float(visible.mean()) if visible.size
         else float("nan"), escapes=escapes, escaped_at_end=at_end,
@@ -407,4 +444,4 @@ def run_chase(sim_config: Any, chase: ChaseConfig, detect: Callable[[Any], Detec
 
 
 __all__ = ["CHASE_MODES", "ChaseConfig", "ChaseController", "ChaseResult", "count_escapes",
-           "oracle_detector", "run_chase", "score_chase"]
+           "measure_filter_latency_ms", "oracle_detector", "run_chase", "score_chase"]

@@ -1,0 +1,161 @@
+"""Chase results as table rows and figures like the paper's Fig. 6 (paths, distance) and Fig. 7
+(accuracy against latency of SNN-only, CNN-only and fused).
+
+Matplotlib is imported lazily, with the non-interactive ``Agg`` backend.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from spikefuse.sim.chase import ChaseResult
+
+ROW_COLUMNS = ("world", "trajectory", "seed", "mode", "seconds", "in_view", "escapes",
+               "escaped_at_end", "final_distance_m", "min_distance_m", "accuracy",
+               "tracking_accuracy", "throughput_hz", "median_latency_ms", "fused_latency_ms",
+               "snn_accuracy", "cnn_accuracy", "fused_accuracy", "cnn_runs")
+"""Columns of :func:`chase_row`."""
+
+
+def chase_row(result: ChaseResult, **labels: Any) -> dict[str, Any]:
+    """One chase as a flat row (:data:`ROW_COLUMNS`).
+
+    ``accuracy``, ``tracking_accuracy``, ``throughput_hz`` and ``median_latency_ms`` are those
+    of the stream that steered (``mode``); ``*_accuracy`` are every stream's.
+
+    Args:
+        result: the chase.
+        **labels: ``world``, ``trajectory``, ``seed`` (or anything else) to include.
+    """
+    steer = result.reports[result.mode].row()
+    dist = result.distance_m[np.isfinite(result.distance_m)]
+    row = {k: labels.get(k, "") for k in ("world", "trajectory", "seed")}
+    row.update({
+        "mode": result.mode, "seconds": result.seconds, "in_view": result.in_view_fraction,
+        "escapes": result.escapes, "escaped_at_end": int(result.escaped_at_end),
+        "final_distance_m": float(dist[-1]) if dist.size else float("nan"),
+        "min_distance_m": float(dist.min()) if dist.size else float("nan"),
+        "accuracy": steer["accuracy"], "tracking_accuracy": steer["tracking_accuracy"],
+        "throughput_hz": steer["throughput_hz"], "median_latency_ms": steer["median_latency_ms"],
+        "fused_latency_ms": result.fused_latency_ms,
+        "snn_accuracy": result.reports["snn"].score.accuracy,
+        "cnn_accuracy": result.reports["cnn"].score.accuracy,
+        "fused_accuracy": result.reports["fused"].score.accuracy,
+        "cnn_runs": result.cnn_runs,
+    })
+    for k, v in labels.items():
+        row.setdefault(k, v)
+    return row
+
+
+def format_rows(rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> str:
+    """Rows as an aligned text table (floats with 3 decimals)."""
+    def cell(v: Any) -> str:
+        if isinstance(v, float):
+            return "nan" if math.isnan(v) else f"{v:.3f}" if abs(v) < 100 else f"{v:.1f}"
+        return str(v)
+
+    table = [list(columns)] + [[cell(r.get(c, "")) for c in columns] for r in rows]
+    widths = [max(len(r[i]) for r in table) for i in range(len(columns))]
+    return "\n".join("  ".join(v.rjust(w) for v, w in zip(r, widths, strict=True))
+                     for r in table)
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_paths(results: dict[str, ChaseResult], path: str | Path, title: str = "") -> Path:
+    """Top view of predator and prey paths per mode (like Fig. 6A–D); returns ``path``."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(results), figsize=(4.5 * len(results), 4.2), squeeze=False)
+    for ax, (name, r) in zip(axes[0], results.items(), strict=True):
+        ax.plot(r.prey_xy[:, 0], r.prey_xy[:, 1], color="tab:red", label="prey")
+        ax.plot(r.predator_xy[:, 0], r.predator_xy[:, 1], color="tab:blue", label="predator")
+        ax.scatter(r.prey_xy[:1, 0], r.prey_xy[:1, 1], color="tab:red", marker="o")
+        ax.scatter(r.predator_xy[:1, 0], r.predator_xy[:1, 1], color="tab:blue", marker="o")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("east (m)")
+        ax.set_ylabel("north (m)")
+        ax.set_title(f"{name}: in view {r.in_view_fraction:.0%}, escapes {r.escapes}")
+        ax.legend(loc="best", fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_distance(results: dict[str, ChaseResult], path: str | Path, title: str = "") -> Path:
+    """Predator–prey distance against time per mode (like Fig. 6E–H); returns ``path``."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for name, r in results.items():
+        ax.plot(r.distance_t_s, r.distance_m, label=name)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("distance to prey (m)")
+    if title:
+        ax.set_title(title)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_accuracy_latency(points: dict[str, Sequence[tuple[float, float]]], path: str | Path,
+                          title: str = "") -> Path:
+    """Accuracy against latency (like Fig. 7): ``points[name]`` = ``(latency_ms, accuracy)``
+    pairs (one per run); medians are drawn large. Returns ``path``."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.2, 4))
+    colours = {"snn": "tab:orange", "cnn": "tab:green", "fused": "tab:red"}
+    for name, pts in points.items():
+        a = np.asarray(pts, dtype=float).reshape(-1, 2)
+        ok = np.isfinite(a).all(axis=1)
+        a = a[ok]
+        if not a.size:
+            continue
+        c = colours.get(name)
+        ax.scatter(a[:, 0], a[:, 1], alpha=0.35, color=c, s=14)
+        ax.scatter(np.median(a[:, 0]), np.median(a[:, 1]), color=c, s=90, edgecolor="k",
+                   label=f"{name} (median)")
+    ax.set_xscale("log")
+    ax.set_xlabel("latency per output (ms)")
+    ax.set_ylabel("accuracy within radius")
+    ax.set_ylim(-0.02, 1.02)
+    if title:
+        ax.set_title(title)
+    ax.legend()
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def latency_accuracy_points(result: ChaseResult) -> dict[str, tuple[float, float]]:
+    """Per stream ``(latency_ms, accuracy)`` of one chase, the paper's Fig. 7 axes: SNN and
+    CNN at their median latency, fused at the paper's fused latency."""
+    out = {}
+    for name in ("snn", "cnn", "fused"):
+        rep = result.reports[name]
+        lat = result.fused_latency_ms if name == "fused" else rep.median_latency_ms
+        out[name] = (lat, rep.score.accuracy)
+    return out
+
+
+__all__ = ["ROW_COLUMNS", "chase_row", "format_rows", "latency_accuracy_points",
+           "plot_accuracy_latency", "plot_distance", "plot_paths"]
