@@ -1,0 +1,258 @@
+"""The paper's chase protocol: evasive trajectories × forests × seeds, CNN-only against fused.
+
+    python eval/chase.py --out out/chase                      # shipped detector, full protocol
+    python eval/chase.py --out out/chase --oracle             # ground-truth stand-in CNN
+    python eval/chase.py --seconds 3 --seeds 0 --worlds sparse-forest --trajectories zigzag
+
+Every run is a closed-loop chase (:func:`spikefuse.sim.chase.run_chase`). Rows go to
+``results.csv`` as they finish (a rerun skips the runs already there); then ``summary.md``
+(per world and mode: time in view, escapes, accuracy, tracking accuracy, throughput, latency),
+``paths_<world>.png`` / ``distance_<world>.png`` (Fig. 6-like, one trajectory and seed) and
+``accuracy_latency.png`` (Fig. 7-like, every run) are written. ``--jobs`` runs chases in
+parallel processes (each with one torch thread).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from spikefuse.sim.chase_report import ROW_COLUMNS, format_rows  # noqa: E402
+
+TRAJECTORIES = ("straight", "sinusoid", "zigzag", "escape")
+WORLDS = ("sparse-forest", "dense-forest")
+
+
+def _one(job: dict) -> tuple[dict, dict]:
+    """Runs one chase in a worker; returns its row and plot data."""
+    import torch
+
+    from spikefuse.sim.chase import ChaseConfig, oracle_detector, run_chase
+    from spikefuse.sim.chase_report import chase_row, latency_accuracy_points
+    from spikefuse.sim.simulate import SimConfig
+    from spikefuse.sim.trajectories import TrajectoryConfig
+
+    torch.set_num_threads(1)
+    if job["oracle"]:
+        detect, oracle = oracle_detector(seed=job["seed"]), True
+    else:
+        from spikefuse.detect.infer import FrameDetector
+
+        detect, oracle = FrameDetector.from_checkpoint(job["detector"]), False
+    sim = SimConfig(world=job["world"], seconds=job["seconds"], width=job["size"][0],
+                    height=job["size"][1], seed=job["seed"],
+                    trajectory=TrajectoryConfig(kind=job["trajectory"],
+                                                speed_m_s=job["prey_speed"],
+                                                start_distance_m=job["prey_distance"]))
+    t0 = time.perf_counter()
+    res, _, rec = run_chase(sim, ChaseConfig(mode=job["mode"], cnn_latency_ms=job["latency_ms"],
+                                             seed=job["seed"]), detect, oracle=oracle)
+    row = chase_row(res, world=job["world"], trajectory=job["trajectory"], seed=job["seed"])
+    row["wall_s"] = time.perf_counter() - t0
+    plot = {"points": latency_accuracy_points(res), "predator_xy": res.predator_xy,
+            "prey_xy": res.prey_xy, "distance_t_s": res.distance_t_s,
+            "distance_m": res.distance_m, "in_view": res.in_view_fraction,
+            "escapes": res.escapes}
+    return row, plot
+
+
+class _InProcess:
+    """A stand-in for the process pool with ``--jobs 1``: runs each job when its result is
+    asked for, in this process."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        return None
+
+    def submit(self, fn, job):
+        class _Lazy:
+            def result(self_inner):
+                return fn(job)
+
+        return _Lazy()
+
+
+def _key(row: dict) -> tuple:
+    return (row["world"], row["trajectory"], str(row["seed"]), row["mode"])
+
+
+def _summary(rows: list[dict]) -> list[dict]:
+    out = []
+    for world in sorted({r["world"] for r in rows}):
+        for mode in ("cnn", "fused"):
+            sel = [r for r in rows if r["world"] == world and r["mode"] == mode]
+            if not sel:
+                continue
+
+            def med(col: str, sel=sel) -> float:
+                v = np.array([float(r[col]) for r in sel], dtype=float)
+                v = v[np.isfinite(v)]
+                return float(np.median(v)) if v.size else float("nan")
+
+            out.append({"world": world, "mode": mode, "runs": len(sel),
+                        "in_view": float(np.mean([float(r["in_view"]) for r in sel])),
+                        "runs_in_view_90": sum(float(r["in_view"]) >= 0.9 for r in sel),
+                        "escapes": sum(int(float(r["escapes"])) for r in sel),
+                        "accuracy": med("accuracy"), "tracking_accuracy":
+                        med("tracking_accuracy"), "throughput_hz": med("throughput_hz"),
+                        "median_latency_ms": med("median_latency_ms"),
+                        "fused_latency_ms": med("fused_latency_ms"),
+                        "min_distance_m": med("min_distance_m")})
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--out", default="out/chase", help="output folder (out/chase)")
+    p.add_argument("--worlds", nargs="+", default=list(WORLDS))
+    p.add_argument("--trajectories", nargs="+", default=list(TRAJECTORIES))
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--modes", nargs="+", default=["cnn", "fused"], choices=("cnn", "fused",
+                                                                             "snn"))
+    p.add_argument("--seconds", type=float, default=6.0, help="chase length (6 s)")
+    p.add_argument("--size", default="320x240", help="camera WxH (320x240)")
+    p.add_argument("--prey-speed", type=float, default=3.0, help="m/s (3)")
+    p.add_argument("--prey-distance", type=float, default=6.0, help="start distance, m (6)")
+    p.add_argument("--detector", default=None, help="checkpoint (default: the shipped one)")
+    p.add_argument("--oracle", action="store_true", help="ground truth as the CNN")
+    p.add_argument("--cnn-latency-ms", type=float, default=None,
+                   help="CNN latency (default: the detector's, measured once here)")
+    p.add_argument("--jobs", type=int, default=1, help="parallel processes (1)")
+    args = p.parse_args(argv)
+    w, h = (int(v) for v in args.size.lower().split("x"))
+    if args.jobs < 1 or not args.seconds > 0:
+        raise ValueError("--jobs must be ≥ 1 and --seconds > 0")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    if args.cnn_latency_ms is not None:
+        latency_ms, how = float(args.cnn_latency_ms), "given"
+    elif args.oracle:
+        raise ValueError("--oracle needs --cnn-latency-ms (the oracle has no latency of its own)")
+    else:
+        from spikefuse.detect.infer import FrameDetector
+
+        latency_ms = FrameDetector.from_checkpoint(args.detector, threads=1) \
+            .measure_latency_ms((w, h))
+        how = "measured here, 1 thread"
+    print(f"CNN latency {latency_ms:.1f} ms ({how}); detector: "
+          f"{'oracle' if args.oracle else args.detector or 'shipped default'}")
+
+    csv_path = out / "results.csv"
+    done: dict[tuple, dict] = {}
+    if csv_path.exists():
+        with csv_path.open() as fh:
+            for row in csv.DictReader(fh):
+                done[_key(row)] = row
+    jobs = []
+    for world in args.worlds:
+        for traj in args.trajectories:
+            for seed in args.seeds:
+                for mode in args.modes:
+                    if (world, traj, str(seed), mode) in done:
+                        continue
+                    jobs.append({"world": world, "trajectory": traj, "seed": seed,
+                                 "mode": mode, "seconds": args.seconds, "size": (w, h),
+                                 "prey_speed": args.prey_speed,
+                                 "prey_distance": args.prey_distance, "oracle": args.oracle,
+                                 "detector": args.detector, "latency_ms": latency_ms})
+    print(f"{len(jobs)} chases to run ({len(done)} already in {csv_path})")
+    fields = [*ROW_COLUMNS, "wall_s"]
+    plots: dict[tuple, dict] = {}
+    new_file = not csv_path.exists()
+    with csv_path.open("a", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
+        if new_file:
+            writer.writeheader()
+        with ProcessPoolExecutor(max_workers=args.jobs) if args.jobs > 1 else _InProcess() \
+                as pool:
+            futures = [pool.submit(_one, j) for j in jobs]
+            for k, fut in enumerate(as_completed(futures) if args.jobs > 1 else futures, 1):
+                row, plot = fut.result()
+                writer.writerow(row)
+                fh.flush()
+                done[_key(row)] = row
+                plots[_key(row)] = plot
+                print(f"[{k}/{len(jobs)}] {row['world']} {row['trajectory']} seed {row['seed']}"
+                      f" {row['mode']}: in view {row['in_view']:.0%}, escapes "
+                      f"{row['escapes']}, tracking {row['tracking_accuracy']:.3f} "
+                      f"({row['wall_s']:.0f} s)", flush=True)
+
+    rows = list(done.values())
+    summary = _summary(rows)
+    cols = ("world", "mode", "runs", "in_view", "runs_in_view_90", "escapes", "accuracy",
+            "tracking_accuracy", "throughput_hz", "median_latency_ms", "fused_latency_ms",
+            "min_distance_m")
+    table = format_rows(summary, cols)
+    print(table)
+    _figures(out, plots)
+    (out / "summary.md").write_text(
+        f"# Chase protocol\n\n{len(rows)} chases, {args.seconds:g} s each, {w}×{h}, CNN "
+        f"latency {latency_ms:.1f} ms ({how}), detector "
+        f"{'oracle (ground truth)' if args.oracle else args.detector or 'shipped default'}.\n"
+        f"Medians over runs except in_view (mean), runs_in_view_90 and escapes (counts).\n\n"
+        f"```\n{table}\n```\n")
+    print(f"wrote {csv_path}, {out / 'summary.md'} and figures")
+    return 0
+
+
+def _figures(out: Path, plots: dict[tuple, dict]) -> None:
+    """Fig. 6/7-like figures from the runs of this invocation (none when all were cached)."""
+    if not plots:
+        return
+    import matplotlib
+
+    from spikefuse.sim.chase_report import plot_accuracy_latency
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    for world in sorted({k[0] for k in plots}):
+        keys = sorted(k for k in plots if k[0] == world)
+        first = (keys[0][1], keys[0][2])
+        sel = {k[3]: plots[k] for k in keys if (k[1], k[2]) == first}
+        fig, axes = plt.subplots(1, len(sel) + 1, figsize=(4.3 * (len(sel) + 1), 4))
+        for ax, (mode, d) in zip(axes[:-1], sel.items(), strict=False):
+            ax.plot(d["prey_xy"][:, 0], d["prey_xy"][:, 1], color="tab:red", label="prey")
+            ax.plot(d["predator_xy"][:, 0], d["predator_xy"][:, 1], color="tab:blue",
+                    label="predator")
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.set_title(f"{mode}: in view {d['in_view']:.0%}, escapes {d['escapes']}")
+            ax.set_xlabel("east (m)")
+            ax.set_ylabel("north (m)")
+            ax.legend(fontsize=8)
+        for mode, d in sel.items():
+            axes[-1].plot(d["distance_t_s"], d["distance_m"], label=mode)
+        axes[-1].set_xlabel("time (s)")
+        axes[-1].set_ylabel("distance (m)")
+        axes[-1].legend()
+        fig.suptitle(f"{world}, {first[0]}, seed {first[1]}")
+        fig.tight_layout()
+        fig.savefig(out / f"paths_{world}.png", dpi=110)
+        plt.close(fig)
+    points: dict[str, list] = {"snn": [], "cnn": [], "fused": []}
+    for (_, _, _, mode), d in plots.items():
+        pts = d["points"]
+        points["snn"].append(pts["snn"])
+        if mode == "cnn":
+            points["cnn"].append(pts["cnn"])
+        if mode == "fused":
+            points["fused"].append(pts["fused"])
+    points = {k: [p for p in v if all(map(math.isfinite, p))] for k, v in points.items()}
+    plot_accuracy_latency(points, out / "accuracy_latency.png",
+                          "chase protocol: accuracy vs latency")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

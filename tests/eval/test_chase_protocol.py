@@ -1,0 +1,48 @@
+"""eval/chase.py: a two-run protocol end to end, resumed without recomputing."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[2] / "eval" / "chase.py"
+
+
+@pytest.fixture(scope="module")
+def chase_script():
+    spec = importlib.util.spec_from_file_location("eval_chase", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_tiny_protocol_runs_and_resumes(tmp_path, chase_script, capsys):
+    args = ["--out", str(tmp_path), "--worlds", "sparse-forest", "--trajectories", "straight",
+            "--seeds", "0", "--seconds", "0.3", "--size", "96x72", "--oracle",
+            "--cnn-latency-ms", "30"]
+    assert chase_script.main(args) == 0
+    with (tmp_path / "results.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert sorted(r["mode"] for r in rows) == ["cnn", "fused"]
+    for r in rows:
+        assert 0.0 <= float(r["in_view"]) <= 1.0
+        assert int(r["cnn_runs"]) >= 1
+        assert float(r["throughput_hz"]) > 0
+    cnn = next(r for r in rows if r["mode"] == "cnn")
+    fused = next(r for r in rows if r["mode"] == "fused")
+    assert float(fused["throughput_hz"]) > 5 * float(cnn["throughput_hz"])
+    assert (tmp_path / "summary.md").read_text().count("sparse-forest") >= 2
+    assert (tmp_path / "accuracy_latency.png").stat().st_size > 0
+    capsys.readouterr()
+    assert chase_script.main(args) == 0
+    assert "0 chases to run (2 already" in capsys.readouterr().out
+    with (tmp_path / "results.csv").open() as fh:
+        assert len(list(csv.DictReader(fh))) == 2
+
+
+def test_oracle_needs_a_latency(tmp_path, chase_script):
+    with pytest.raises(ValueError, match="cnn-latency-ms"):
+        chase_script.main(["--out", str(tmp_path), "--oracle"])
