@@ -149,6 +149,7 @@ def track_recording(
     snn_latency_us: int | None = None,
     radius_px: float = 50.0,
     max_epochs: int | None = None,
+    detect_by_index: bool = False,
 ) -> TrackResult:
     """Runs and scores the three pipelines on one recording (module notes).
 
@@ -162,6 +163,9 @@ def track_recording(
         snn_latency_us: SNN latency per epoch, µs; ``None``: the measured median.
         radius_px: accuracy radius, px.
         max_epochs: stop after this many epochs.
+        detect_by_index: ``detect`` takes a frame index of ``recording.frames`` instead of
+            the frame (e.g. a caller's own cache of detections); it is called at most once
+            per frame either way.
 
     Returns:
         The :class:`TrackResult`.
@@ -173,8 +177,18 @@ def track_recording(
         raise ValueError("the recording holds no epoch of events")
     if snn_latency_us is None:
         snn_latency_us = int(round(float(np.median(snn.epoch_ms)) * 1000))
-    cached = CachedFrameDetector(recording, detect)
-    frames = cached.frame_t_us
+    if recording.frames is None:
+        raise ValueError("the recording has no RGB frames for the CNN")
+    if detect_by_index:
+        answers: dict[int, Detection] = {}
+
+        def cached(i: int) -> Detection:
+            if int(i) not in answers:
+                answers[int(i)] = detect(int(i))
+            return answers[int(i)]
+    else:
+        cached = CachedFrameDetector(recording, detect)
+    frames = np.asarray(recording.frames.t_us, dtype=np.int64)
     start = int(snn.epoch_end_us[0]) - int(filter_config.epoch_us)
     common = dict(snn_latency_us=int(snn_latency_us), start_us=start)
     fused_tl = run_timeline(snn.epoch_end_us, snn.found, snn.position, frames, cached,

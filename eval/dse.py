@@ -1,0 +1,183 @@
+"""Design-space exploration (the paper's section 3.3): run a sweep, then report it.
+
+    python eval/dse.py --config configs/dse/span.yaml --out out/dse/span --jobs 2
+    python eval/dse.py --config configs/dse/span.yaml --out out/dse/span --shard 3/8  # array job
+    python eval/dse.py --config configs/dse/span.yaml --out out/dse/span --report-only
+
+Cells (one setting on one sequence, :mod:`spikefuse.dse`) already in ``results.csv`` are
+skipped, so an interrupted sweep resumes and shards can share a folder (each appends its rows;
+give each shard its own ``--out`` on filesystems without append atomicity and concatenate the
+CSVs). Then ``report.md`` and one figure per swept setting are written: accuracy (SNN-only,
+CNN-only, fused; mean ± sd over replicates) against the setting, per source, and accuracy
+against latency (Fig. 7's axes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from spikefuse import dse  # noqa: E402
+
+
+def _run_one(args: tuple) -> dict:
+    cell, out = args
+    return dse.run_cell(cell, Path(out))
+
+
+def _group(rows: list[dict], key: str) -> dict:
+    """rows → {(source group, value): [rows]} with sim worlds as their own groups."""
+    out: dict = {}
+    for r in rows:
+        group = r["sequence"].split("/")[0] if r["source"] == "sim" else "real videos"
+        out.setdefault((group, r[key]), []).append(r)
+    return out
+
+
+def _num(v) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def report(out: Path, sweep: dict) -> str:
+    """Writes the figures and ``report.md`` from ``results.csv``; returns the markdown."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    csv_path = out / "results.csv"
+    with csv_path.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    swept = [k for k in dse.GRID_KEYS if len(sweep["grid"].get(k, [None])) > 1] or ["span"]
+    lines = [f"# DSE: {sweep['name']}", "", f"{len(rows)} cells from `{csv_path.name}`. Mean ± "
+             "sd over replicates (sim seeds, real videos); accuracy = outputs within "
+             f"{sweep.get('fixed', {}).get('radius_px', 50)} px.", ""]
+    for key in swept:
+        groups = _group(rows, key)
+        sources = sorted({g for g, _ in groups})
+        values = sorted({v for _, v in groups}, key=lambda v: (_num(v), str(v)))
+        fig, axes = plt.subplots(1, len(sources), figsize=(4.6 * len(sources), 3.8),
+                                 squeeze=False)
+        lines += [f"## Accuracy against `{key}`", "", f"![{key}]({key}.png)", "",
+                  "| source | " + key + " | SNN | CNN-only | fused | fused tracking | n |",
+                  "|---|---|---|---|---|---|---|"]
+        for ax, src in zip(axes[0], sources, strict=True):
+            for stream, colour in (("snn", "tab:orange"), ("cnn", "tab:green"),
+                                   ("fused", "tab:red")):
+                xs, ms, sds = [], [], []
+                for i, v in enumerate(values):
+                    sel = groups.get((src, v), [])
+                    a = np.array([_num(r[f"{stream}_accuracy"]) for r in sel])
+                    a = a[np.isfinite(a)]
+                    if a.size:
+                        xs.append(_num(v) if np.isfinite(_num(v)) else i)
+                        ms.append(a.mean())
+                        sds.append(a.std())
+                ax.errorbar(xs, ms, yerr=sds, marker="o", capsize=3, color=colour,
+                            label=stream)
+            ax.set_title(src)
+            ax.set_xlabel(key)
+            ax.set_ylabel("accuracy")
+            ax.set_ylim(-0.02, 1.02)
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=8)
+            for v in values:
+                sel = groups.get((src, v), [])
+                if not sel:
+                    continue
+
+                def ms(col: str, sel=sel) -> str:
+                    a = np.array([_num(r[col]) for r in sel])
+                    a = a[np.isfinite(a)]
+                    return f"{a.mean():.3f} ± {a.std():.3f}" if a.size else "–"
+
+                lines.append(f"| {src} | {v} | {ms('snn_accuracy')} | {ms('cnn_accuracy')} | "
+                             f"{ms('fused_accuracy')} | {ms('fused_tracking')} | {len(sel)} |")
+        fig.tight_layout()
+        fig.savefig(out / f"{key}.png", dpi=110)
+        plt.close(fig)
+        lines.append("")
+    # Fig. 7: accuracy against latency, every cell
+    fig, ax = plt.subplots(figsize=(5.2, 4))
+    for stream, lat_col, colour in (("snn", None, "tab:orange"),
+                                    ("cnn", "cnn_latency_used_ms", "tab:green"),
+                                    ("fused", "fused_latency_ms", "tab:red")):
+        acc = np.array([_num(r[f"{stream}_accuracy"]) for r in rows])
+        if lat_col is None:
+            lat = np.array([_num(r["fused_latency_ms"]) * 0 + _num(r["epoch_ms"]) for r in rows])
+        else:
+            lat = np.array([_num(r[lat_col]) for r in rows])
+        ok = np.isfinite(acc) & np.isfinite(lat) & (lat > 0)
+        ax.scatter(lat[ok], acc[ok], s=14, alpha=0.5, color=colour, label=stream)
+    ax.set_xscale("log")
+    ax.set_xlabel("latency per output (ms; SNN: the epoch)")
+    ax.set_ylabel("accuracy")
+    ax.legend()
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(out / "accuracy_latency.png", dpi=110)
+    plt.close(fig)
+    lines += ["## Accuracy against latency (Fig. 7's axes)", "",
+              "![accuracy vs latency](accuracy_latency.png)", ""]
+    text = "\n".join(lines) + "\n"
+    (out / "report.md").write_text(text)
+    return text
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--config", required=True, help="a configs/dse/*.yaml sweep")
+    p.add_argument("--out", required=True, help="output folder (results.csv, report.md, …)")
+    p.add_argument("--jobs", type=int, default=1, help="parallel processes (1)")
+    p.add_argument("--shard", default=None, help="run only shard k/n of the cells")
+    p.add_argument("--report-only", action="store_true", help="only write the report")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = p.parse_args(argv)
+    if args.jobs < 1:
+        raise ValueError("--jobs must be ≥ 1")
+    sweep = dse.load_sweep(args.config)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / "results.csv"
+    if not args.report_only:
+        cells = dse.shard(dse.expand_cells(sweep, dse.list_sequences(sweep)), args.shard)
+        done = dse.read_done(csv_path)
+        todo = [c for c in cells if c.cell_id not in done]
+        print(f"sweep {sweep['name']}: {len(cells)} cells in this shard, {len(cells) - len(todo)}"
+              f" done, {len(todo)} to run")
+        # simulate each sim sequence once, before the cells that share it
+        for seq in dict.fromkeys(c.sequence for c in todo):
+            if seq.source == "sim":
+                dse.ensure_sim_sequence(out, seq)
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(todo), disable=args.no_progress, unit="cell")
+        if args.jobs == 1:
+            for c in todo:
+                dse.write_rows(csv_path, [dse.run_cell(c, out)])
+                bar.update()
+        else:
+            with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+                futs = [pool.submit(_run_one, (c, str(out))) for c in todo]
+                for f in as_completed(futs):
+                    dse.write_rows(csv_path, [f.result()])
+                    bar.update()
+        bar.close()
+    if not csv_path.exists():
+        raise ValueError(f"{csv_path} does not exist: run the sweep first")
+    print(report(out, sweep))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,82 @@
+"""The DSE: a two-cell sweep end to end, resumed without recomputing; sharding; configs."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+from spikefuse import dse
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "eval" / "dse.py"
+
+
+@pytest.fixture(scope="module")
+def dse_script():
+    spec = importlib.util.spec_from_file_location("eval_dse", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_tiny_sweep_runs_resumes_and_reports(tmp_path, dse_script, capsys, monkeypatch):
+    args = ["--config", str(ROOT / "configs" / "dse" / "tiny.yaml"), "--out", str(tmp_path),
+            "--no-progress"]
+    assert dse_script.main(args) == 0
+    with (tmp_path / "results.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 2 and sorted(r["span"] for r in rows) == ["10", "8"]
+    assert set(dse.RESULT_COLUMNS) <= set(rows[0])
+    for r in rows:
+        for col in ("snn_accuracy", "cnn_accuracy", "fused_accuracy", "fused_tracking"):
+            assert 0.0 <= float(r[col]) <= 1.0
+        assert float(r["cnn_accuracy"]) == 1.0  # the oracle CNN is exact
+        # CNN-only at 30 ms per inference: at most ~33 outputs/s; fused: one per epoch
+        assert float(r["cnn_throughput_hz"]) <= 1e3 / 30 + 1
+        assert float(r["fused_throughput_hz"]) > 5 * float(r["cnn_throughput_hz"])
+        assert int(r["epochs"]) > 50
+    assert (tmp_path / "span.png").stat().st_size > 0
+    assert "Accuracy against `span`" in (tmp_path / "report.md").read_text()
+    capsys.readouterr()
+
+    def boom(*a, **k):
+        raise AssertionError("a finished cell was recomputed")
+
+    monkeypatch.setattr(dse, "run_cell", boom)
+    assert dse_script.main(args) == 0
+    assert "2 done, 0 to run" in capsys.readouterr().out
+
+
+def test_shards_partition_the_cells():
+    sweep = dse.load_sweep(ROOT / "configs" / "dse" / "span.yaml")
+    sweep["sources"].pop("videos")
+    cells = dse.expand_cells(sweep, dse.list_sequences(sweep))
+    assert len(cells) == 4 * 2 * 3  # spans × worlds × seeds
+    parts = [dse.shard(cells, f"{k}/3") for k in (1, 2, 3)]
+    ids = [c.cell_id for p in parts for c in p]
+    assert sorted(ids) == sorted(c.cell_id for c in cells) and len(set(ids)) == len(ids)
+    with pytest.raises(ValueError, match="k/n"):
+        dse.shard(cells, "4/3")
+    with pytest.raises(ValueError, match="k/n"):
+        dse.shard(cells, "one")
+
+
+@pytest.mark.parametrize("name", ["span", "noise", "epoch", "cnn", "tiny"])
+def test_shipped_sweeps_parse(name):
+    sweep = dse.load_sweep(ROOT / "configs" / "dse" / f"{name}.yaml")
+    assert sweep["name"] == name and sweep["grid"]
+
+
+def test_bad_sweeps(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nsources: {sim: {}}\ngrid: {spam: [1]}\n")
+    with pytest.raises(ValueError, match="unknown grid keys"):
+        dse.load_sweep(bad)
+    bad.write_text("name: x\nsources: {sim: {}}\ngrid: {span: []}\n")
+    with pytest.raises(ValueError, match="non-empty list"):
+        dse.load_sweep(bad)
+    with pytest.raises(ValueError, match="no such sweep"):
+        dse.load_sweep(tmp_path / "missing.yaml")
