@@ -69,8 +69,9 @@ def report(out: Path, sweep: dict) -> str:
         fig, axes = plt.subplots(1, len(sources), figsize=(4.6 * len(sources), 3.8),
                                  squeeze=False)
         lines += [f"## Accuracy against `{key}`", "", f"![{key}]({key}.png)", "",
-                  "| source | " + key + " | SNN | CNN-only | fused | fused tracking | n |",
-                  "|---|---|---|---|---|---|---|"]
+                  "| source | " + key + " | SNN | CNN-only | fused | CNN-only tracking | "
+                  "fused tracking | fused/CNN-only outputs per s | n |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for ax, src in zip(axes[0], sources, strict=True):
             for stream, colour in (("snn", "tab:orange"), ("cnn", "tab:green"),
                                    ("fused", "tab:red")):
@@ -101,8 +102,12 @@ def report(out: Path, sweep: dict) -> str:
                     a = a[np.isfinite(a)]
                     return f"{a.mean():.3f} ± {a.std():.3f}" if a.size else "–"
 
+                ratio = np.array([_num(r["fused_throughput_hz"]) / _num(r["cnn_throughput_hz"])
+                                  for r in sel if _num(r["cnn_throughput_hz"]) > 0])
+                rtxt = f"{np.median(ratio):.1f}×" if ratio.size else "–"
                 lines.append(f"| {src} | {v} | {ms('snn_accuracy')} | {ms('cnn_accuracy')} | "
-                             f"{ms('fused_accuracy')} | {ms('fused_tracking')} | {len(sel)} |")
+                             f"{ms('fused_accuracy')} | {ms('cnn_tracking')} | "
+                             f"{ms('fused_tracking')} | {rtxt} | {len(sel)} |")
         fig.tight_layout()
         fig.savefig(out / f"{key}.png", dpi=110)
         plt.close(fig)

@@ -14,6 +14,8 @@ A sweep is a YAML file (``configs/dse/*.yaml``)::
       epoch_ms: [3.78]
       detector: [default]          # checkpoint paths, "default" (shipped) or "oracle"
       cnn_latency_ms: [measured]   # numbers, or "measured" (the detector's, on this host)
+      anchor_radius_px: [fixed]    # Algorithm 2's radii (px); "fixed": from fixed.fusion
+      snn_radius_px: [fixed]
     fixed: {hist_bin: 10, radius_px: 50, fusion: {anchor_radius_px: 40}}
 
 A **cell** is one setting on one sequence (a sim world and seed, or one real video); the
@@ -41,11 +43,15 @@ from typing import Any
 import numpy as np
 import yaml
 
-GRID_KEYS = ("span", "velocity_noise_percent", "epoch_ms", "detector", "cnn_latency_ms")
+GRID_KEYS = ("span", "velocity_noise_percent", "epoch_ms", "detector", "cnn_latency_ms",
+             "anchor_radius_px", "snn_radius_px")
 """The swept settings, in the cell id's order."""
 
 GRID_DEFAULTS: dict[str, Any] = {"span": 10, "velocity_noise_percent": 0.0, "epoch_ms": 3.78,
-                                 "detector": "default", "cnn_latency_ms": "measured"}
+                                 "detector": "default", "cnn_latency_ms": "measured",
+                                 "anchor_radius_px": "fixed", "snn_radius_px": "fixed"}
+"""Grid values when a sweep does not list a key; ``"fixed"`` radii come from ``fixed.fusion``
+(else :class:`~spikefuse.fusion.FusionConfig`'s defaults)."""
 
 RESULT_COLUMNS = (
     "cell_id", "sweep", "source", "sequence", "replicate", *GRID_KEYS, "cnn_latency_used_ms",
@@ -346,7 +352,11 @@ def run_cell(cell: Cell, out: Path) -> dict[str, Any]:
             if det is None:
                 raise ValueError("cnn_latency_ms 'measured' needs a detector, not the oracle")
             lat = _measured_latency(out, label, det, rec.sensor_size)
-        fusion = FusionConfig(**fixed.get("fusion", {}))
+        fusion_kwargs = dict(fixed.get("fusion", {}))
+        for key in ("anchor_radius_px", "snn_radius_px"):
+            if s[key] != "fixed":
+                fusion_kwargs[key] = float(s[key])
+        fusion = FusionConfig(**fusion_kwargs)
         res = track_recording(rec, cfg, detect, int(round(float(lat) * 1000)), fusion,
                               radius_px=float(fixed.get("radius_px", 50.0)),
                               detect_by_index=True)

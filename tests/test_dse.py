@@ -64,7 +64,7 @@ def test_shards_partition_the_cells():
         dse.shard(cells, "one")
 
 
-@pytest.mark.parametrize("name", ["span", "noise", "epoch", "cnn", "tiny"])
+@pytest.mark.parametrize("name", ["span", "noise", "epoch", "cnn", "fusion_videos", "tiny"])
 def test_shipped_sweeps_parse(name):
     sweep = dse.load_sweep(ROOT / "configs" / "dse" / f"{name}.yaml")
     assert sweep["name"] == name and sweep["grid"]
