@@ -1,0 +1,89 @@
+"""Export the ego-motion filter or a zoo detector to ONNX, and check it with onnxruntime.
+
+Examples::
+
+    python export/to_onnx.py filter --out runs/export/filter.onnx              # 640x480, float64
+    python export/to_onnx.py filter --size 346x260 --config calib.json --state tuned.pt \\
+        --dtype float32 --out filter32.onnx
+    python export/to_onnx.py detector --name fcos_tiny --checkpoint det.pt --image-size 640x512 \\
+        --out detector.onnx
+
+Each export is followed by a check on one seeded random input: the onnxruntime session's
+outputs against torch's (max abs difference printed; exit status 1 when the filter's outputs are
+not identical for integer weights, or when detector boxes differ by more than the stated
+tolerance).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+
+def main(argv=None) -> int:
+    import torch
+
+    from spikefuse.export import onnx as sx
+    from spikefuse.export._scripts import add_filter_arguments, filter_from_args, parse_size
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="what", required=True)
+    f = sub.add_parser("filter", help="the ego-motion filter (one epoch)")
+    add_filter_arguments(f)
+    f.add_argument("--dtype", choices=("float64", "float32"), default="float64")
+    f.add_argument("--excitation", choices=("shift", "conv"), default="shift")
+    f.add_argument("--no-depth", action="store_true", help="no depth input")
+    f.add_argument("--no-maps", action="store_true", help="do not output the layer maps")
+    f.add_argument("--out", required=True)
+    d = sub.add_parser("detector", help="a zoo detector (transform and postprocess included)")
+    d.add_argument("--name", default="fcos_tiny")
+    d.add_argument("--checkpoint", default=None, help="a save_detector checkpoint (default: "
+                                                       "random weights)")
+    d.add_argument("--image-size", type=parse_size, default=(640, 512), metavar="WxH")
+    d.add_argument("--out", required=True)
+    args = ap.parse_args(argv)
+    rng = np.random.default_rng(0)
+
+    if args.what == "filter":
+        cfg, module = filter_from_args(args)
+        module = module.to(getattr(torch, args.dtype))
+        module.excitation = args.excitation
+        path = sx.to_onnx(module, args.out, depth=not args.no_depth, maps=not args.no_maps)
+        counts = rng.integers(0, 3, (2, 1, cfg.height, cfg.width)) * (
+            rng.random((2, 1, cfg.height, cfg.width)) < 0.2)
+        vel = rng.uniform(0, 3000, (2, 2))
+        depth = None if args.no_depth else rng.uniform(0, 12, (2, 1, cfg.height, cfg.width))
+        with torch.no_grad():
+            ref = module(torch.from_numpy(counts), torch.from_numpy(vel),
+                         None if depth is None else torch.from_numpy(depth))
+        got = sx.run_filter_session(sx.session(path), counts, vel, depth)
+        same = all(got[i] is None or np.array_equal(got[i], ref[i].numpy())
+                   for i in range(len(got)))
+        print(f"wrote {path}: filter {cfg.width}x{cfg.height}, {args.dtype}, "
+              f"{'learned' if args.state else 'hard-coded'} weights; onnxruntime vs torch on a "
+              f"random batch of 2: {'identical' if same else 'DIFFERENT'}")
+        integer = all(bool((v == v.round()).all()) for v in module.effective_parameters().values())
+        return 0 if same or not integer else 1
+
+    from spikefuse.detect import build_detector, load_detector
+
+    w, h = args.image_size
+    model = (load_detector(args.name, args.checkpoint) if args.checkpoint else
+             build_detector(args.name)).eval()
+    path = sx.detector_to_onnx(model, args.out, (w, h))
+    image = torch.from_numpy(rng.random((3, h, w), dtype=np.float32))
+    with torch.no_grad():
+        ref = model([image])[0]
+    got = sx.run_detector_session(sx.session(path), image.numpy())
+    n_ref, n_got = len(ref["boxes"]), len(got["boxes"])
+    err = float(np.abs(got["boxes"] - ref["boxes"].numpy()).max()) if n_ref == n_got and n_ref \
+        else (0.0 if n_ref == n_got else float("inf"))
+    print(f"wrote {path}: {type(model).__name__}, image {w}x{h}; onnxruntime vs torch: "
+          f"{n_got} vs {n_ref} boxes, max |Δbox| {err:.3g} px")
+    return 0 if err <= sx.DETECTOR_BOX_TOL_PX else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

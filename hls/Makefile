@@ -1,0 +1,38 @@
+# spikefuse HLS project — C-simulation with g++.
+#
+#   make csim                       build and replay $(GEN)/golden_*.txt (exit status = verdict)
+#   make csim GEN=/path/to/gen      another generation (a folder written by export/to_hls.py)
+#   make build BUILD=/tmp/b         only compile the testbench into $(BUILD)
+#   make vectors                    regenerate gen/default (640x480) and gen/small (64x48)
+#   make clean
+#
+# Vitis HLS (csim, csynth, cosim on xc7z035 at 12 ns): vitis_hls -f run_hls.tcl (see README.md).
+
+GEN ?= gen/small
+BUILD ?= build
+CXX ?= g++
+PYTHON ?= python
+CXXFLAGS ?= -std=c++17 -O2 -Wall -Wextra -Wno-unknown-pragmas -Wno-unused-label -ffp-contract=off
+VECTORS ?= $(sort $(wildcard $(GEN)/golden_*.txt))
+
+SOURCES := src/spikefuse_filter.cpp src/spikefuse_fusion.cpp tb/tb_spikefuse.cpp
+HEADERS := src/spikefuse.h src/sf_encode.h $(GEN)/sf_params.h
+
+.PHONY: build csim vectors clean
+
+build: $(BUILD)/tb_spikefuse
+
+$(BUILD)/tb_spikefuse: $(SOURCES) $(HEADERS)
+	@mkdir -p $(BUILD)
+	$(CXX) $(CXXFLAGS) -I$(GEN) -Isrc $(SOURCES) -o $@
+
+csim: $(BUILD)/tb_spikefuse
+	@test -n "$(VECTORS)" || (echo "no golden_*.txt in $(GEN)"; exit 2)
+	$(BUILD)/tb_spikefuse $(VECTORS)
+
+vectors:
+	cd .. && $(PYTHON) export/to_hls.py --out hls/gen/small --size 64x48 --hist-bin 10 --vectors random synthetic sim
+	cd .. && $(PYTHON) export/to_hls.py --out hls/gen/default --size 640x480 --hist-bin 10 --vectors synthetic --epochs 1
+
+clean:
+	rm -rf $(BUILD)
