@@ -44,6 +44,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -153,12 +154,33 @@ UseRamulatorTrace : False
 """
 
 
+def _scalar_max(*args):
+    """``max`` over numbers or arrays of numbers that always returns a Python scalar, so
+    SCALE-Sim's ``int(max(a))`` on ``(N, 1)`` arrays keeps working under numpy ≥ 2.3 (both
+    modules only take ``max`` of cycle counts and lengths)."""
+    if len(args) == 1:
+        return np.asarray(args[0]).max().item()
+    return max(np.asarray(a).max().item() for a in args)
+
+
+def patch_scalesim_for_numpy2() -> None:
+    """SCALE-Sim 3.0 calls ``int(max(a))`` on ``(N, 1)`` cycle arrays (the builtin ``max`` over
+    rows gives a one-element array), which numpy ≥ 2.3 refuses to turn into an ``int``. Shadow
+    ``max`` in the two modules that do it with :func:`_scalar_max` (same values, scalars)."""
+    from scalesim.memory import double_buffered_scratchpad_mem, read_buffer
+
+    for mod in (read_buffer, double_buffered_scratchpad_mem):
+        mod.max = _scalar_max
+
+
 def scalesim_cycles(gemms, bandwidth: int, cache: dict) -> int:
     """Total SCALE-Sim cycles of the GEMMs (each distinct shape simulated once, cached)."""
     import contextlib
     import io
 
     from scalesim.scale_sim import scalesim
+
+    patch_scalesim_for_numpy2()
 
     todo = sorted({(m, n, k) for m, n, k, _ in gemms} - set(cache))
     if todo:
