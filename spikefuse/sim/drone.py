@@ -23,9 +23,11 @@ and a linear RGB albedo.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from spikefuse.events.recording import CameraIntrinsics
@@ -242,58 +244,57 @@ def prey_points(state: PreyState, shape: DroneShape, n_per_primitive: int = 400)
 
 
 # --------------------------------------------------------------------------------------------
-# Exact image bounds from support functions
+# Exact image bounds in closed form
 # --------------------------------------------------------------------------------------------
 
 
-def _support(kind, c, axes, half, n):
-    """Support function ``max_{p∈K} n·p`` of convex primitives, vectorized.
-
-    Args:
-        kind: ``(M,)`` primitive kinds.
-        c: ``(M, 3)`` centres (camera frame).
-        axes: ``(M, 3, 3)`` unit axes as rows (camera frame); for a cylinder row 2 is the axis.
-        half: ``(M, 3)`` semi-axes / half-extents / (radius, radius, half-height).
-        n: ``(M, K, 3)`` directions.
+@functools.lru_cache(maxsize=64)
+def _silhouette_parts(shape: DroneShape) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The drone as pieces with closed-form silhouettes, in its body frame (cached per shape).
 
     Returns:
-        ``(M, K)`` support values.
+        ``(centres (Q, 3), diag (Q, 3), corners (K, 3))``: Q quadrics ``{c + M^½·s : |s| ≤ 1}``
+        with body-frame matrix ``M = diag(diag)`` — the body ellipsoid (semi-axes²) and both
+        end discs of every cylinder (``(r², r², 0)``, a cylinder being the convex hull of its
+        two end discs) — and the corners of the arm boxes (a box's silhouette is the hull of
+        its projected corners). Read-only.
     """
-    proj = np.einsum("mkj,mij->mki", n, axes)  # n · e_i
-    base = np.einsum("mkj,mj->mk", n, c)
-    ell = np.sqrt(np.sum((half[:, None, :] * proj) ** 2, axis=2))
-    box = np.sum(half[:, None, :] * np.abs(proj), axis=2)
-    nn = np.sum(n * n, axis=2)
-    cyl = half[:, None, 0] * np.sqrt(np.maximum(nn - proj[..., 2] ** 2, 0.0)) + half[
-        :, None, 2
-    ] * np.abs(proj[..., 2])
-    k = kind[:, None]
-    return base + np.where(k == PRIM_ELLIPSOID, ell, np.where(k == PRIM_BOX, box, cyl))
-
-
-def _primitives_in_camera(state: PreyState, shape: DroneShape, pose: Pose):
-    prims = prey_primitives(shape)
-    r_wb = state.rotation
-    r_cw = pose.rotation.T
-    r_cb = r_cw @ r_wb
-    kind = prims[:, 0].astype(int)
-    c_cam = (prims[:, 1:4] @ r_wb.T + state.position - pose.position) @ pose.rotation
-    axes = np.zeros((len(prims), 3, 3))
-    for m, row in enumerate(prims):
-        ca, sa = math.cos(row[7]), math.sin(row[7])
-        local = np.array([[ca, sa, 0.0], [-sa, ca, 0.0], [0.0, 0.0, 1.0]])
-        axes[m] = (r_cb @ local.T).T  # rows: primitive axes in the camera frame
-    half = prims[:, 4:7].copy()
-    return kind, c_cam, axes, half
+    centres, diag, corners = [], [], []
+    for row in prey_primitives(shape):
+        kind = int(row[0])
+        c = row[1:4]
+        a, b, cc, ang = row[4], row[5], row[6], row[7]
+        if kind == PRIM_ELLIPSOID:
+            centres.append(c)
+            diag.append([a * a, b * b, cc * cc])
+        elif kind == PRIM_BOX:
+            ca, sa = math.cos(ang), math.sin(ang)
+            for k in range(8):
+                x = a if k & 1 else -a
+                y = b if k & 2 else -b
+                z = cc if k & 4 else -cc
+                corners.append([c[0] + ca * x - sa * y, c[1] + sa * x + ca * y, c[2] + z])
+        else:
+            for sz in (-1.0, 1.0):
+                centres.append(c + [0.0, 0.0, sz * cc])
+                diag.append([a * a, a * a, 0.0])
+    out = tuple(np.array(v, dtype=np.float64).reshape(-1, 3) for v in (centres, diag, corners))
+    for v in out:
+        v.flags.writeable = False
+    return out
 
 
 def prey_image_bounds(state: PreyState, shape: DroneShape, pose: Pose,
                       intrinsics: CameraIntrinsics):
-    """Exact (unclipped) image bounding box of the drone's silhouette.
+    """Exact (unclipped) image bounding box of the drone's silhouette, in closed form.
 
-    Each side is where a plane through the camera centre touches a primitive, found by
-    bisection on the primitives' support functions (exact to ~1e-9 of the normalized image
-    coordinate).
+    The silhouette is the union of its primitives' (each convex). A box's image extent is that
+    of its 8 projected corners; an ellipsoid ``{c + M^½ s : |s| ≤ 1}`` (camera frame) and each
+    end disc of a cylinder (a degenerate ellipsoid; the cylinder is the convex hull of its two
+    discs) touch the plane ``x = u·z`` through the camera centre where
+    ``(c_x − u c_z)² = (e_x − u e_z)ᵀ M (e_x − u e_z)``, a quadratic in ``u`` whose two roots
+    are the quadric's left and right bounds (likewise for ``y``). Exact to rounding (~1e-12 of
+    the normalized image coordinate); a few tens of µs (a numba kernel).
 
     Args:
         state: the prey.
@@ -306,39 +307,87 @@ def prey_image_bounds(state: PreyState, shape: DroneShape, pose: Pose,
         integers), or ``None`` when part of the drone is at or behind the camera plane
         (``z ≤ 1 mm``), where a pinhole projection is unbounded.
     """
-    kind, c, axes, half = _primitives_in_camera(state, shape, pose)
-    m = len(kind)
-    minus_z = np.broadcast_to(np.array([0.0, 0.0, -1.0]), (m, 1, 3))
-    z_min = -_support(kind, c, axes, half, minus_z)[:, 0]
-    if np.any(z_min <= 1e-3):
+    centres_b, diag_b, corners_b = _silhouette_parts(shape)
+    r_cb = pose.rotation.T @ state.rotation  # camera-from-body
+    t_cb = pose.rotation.T @ (state.position - pose.position)
+    out = np.empty(4)
+    if not _bounds_kernel(centres_b, diag_b, corners_b, r_cb, t_cb, out):
         return None
-    # sides: +x, -x, +y, -y ; plane normal sigma*(e_j - u e_z): support 0 at the bound
-    lo = np.zeros((m, 4))
-    hi = np.zeros((m, 4))
-    centre_u = np.stack([c[:, 0] / c[:, 2], c[:, 0] / c[:, 2], c[:, 1] / c[:, 2],
-                         c[:, 1] / c[:, 2]], 1)
-    big = 1e6
-    # for +side, support decreases with u; bound in (centre_u, big); for -side increases
-    lo[:] = centre_u
-    hi[:, 0] = hi[:, 2] = big
-    hi[:, 1] = hi[:, 3] = -big
-    sigma = np.array([1.0, -1.0, 1.0, -1.0])
-    axis = np.array([0, 0, 1, 1])
-    for _ in range(80):
-        mid = 0.5 * (lo + hi)
-        n = np.zeros((m, 4, 3))
-        n[:, np.arange(4), axis] = sigma
-        n[:, :, 2] = -sigma * mid
-        h = _support(kind, c, axes, half, n)
-        inside = h > 0  # plane still cuts the primitive: bound lies beyond mid
-        lo = np.where(inside, mid, lo)
-        hi = np.where(inside, hi, mid)
-    u = 0.5 * (lo + hi)
-    x_max = intrinsics.fx * u[:, 0].max() + intrinsics.cx
-    x_min = intrinsics.fx * u[:, 1].min() + intrinsics.cx
-    y_max = intrinsics.fy * u[:, 2].max() + intrinsics.cy
-    y_min = intrinsics.fy * u[:, 3].min() + intrinsics.cy
-    return float(x_min), float(x_max), float(y_min), float(y_max)
+    fx, fy = intrinsics.fx, intrinsics.fy
+    return (fx * float(out[0]) + intrinsics.cx, fx * float(out[1]) + intrinsics.cx,
+            fy * float(out[2]) + intrinsics.cy, fy * float(out[3]) + intrinsics.cy)
+
+
+@numba.njit(cache=True)
+def _bounds_kernel(centres_b, diag_b, corners_b, r_cb, t_cb, out):
+    """:func:`prey_image_bounds` in normalized coordinates: ``out = (u_min, u_max, v_min,
+    v_max)``; returns False when a piece reaches ``z ≤ 1 mm``."""
+    u0 = np.inf
+    u1 = -np.inf
+    v0 = np.inf
+    v1 = -np.inf
+    for q in range(centres_b.shape[0]):
+        # centre and M = R diag(D) Rᵀ (the entries against z and the diagonal), camera frame
+        c0 = t_cb[0]
+        c1 = t_cb[1]
+        c2 = t_cb[2]
+        mxx = 0.0
+        myy = 0.0
+        mzz = 0.0
+        mxz = 0.0
+        myz = 0.0
+        for i in range(3):
+            bi = centres_b[q, i]
+            c0 += r_cb[0, i] * bi
+            c1 += r_cb[1, i] * bi
+            c2 += r_cb[2, i] * bi
+            d = diag_b[q, i]
+            mxx += d * r_cb[0, i] * r_cb[0, i]
+            myy += d * r_cb[1, i] * r_cb[1, i]
+            mzz += d * r_cb[2, i] * r_cb[2, i]
+            mxz += d * r_cb[0, i] * r_cb[2, i]
+            myz += d * r_cb[1, i] * r_cb[2, i]
+        if c2 - math.sqrt(mzz) <= 1e-3:
+            return False
+        a = c2 * c2 - mzz  # > 0: in front of the camera
+        for j in range(2):
+            cj = c0 if j == 0 else c1
+            mjj = mxx if j == 0 else myy
+            mjz = mxz if j == 0 else myz
+            b = cj * c2 - mjz
+            # b² − a·(c_j² − M_jj), expanded so that no large terms cancel
+            disc = cj * cj * mzz - 2.0 * cj * c2 * mjz + c2 * c2 * mjj - (mjj * mzz - mjz * mjz)
+            sq = math.sqrt(max(disc, 0.0))
+            lo = (b - sq) / a
+            hi = (b + sq) / a
+            if j == 0:
+                u0 = min(u0, lo)
+                u1 = max(u1, hi)
+            else:
+                v0 = min(v0, lo)
+                v1 = max(v1, hi)
+    for k in range(corners_b.shape[0]):
+        p0 = t_cb[0]
+        p1 = t_cb[1]
+        p2 = t_cb[2]
+        for i in range(3):
+            bi = corners_b[k, i]
+            p0 += r_cb[0, i] * bi
+            p1 += r_cb[1, i] * bi
+            p2 += r_cb[2, i] * bi
+        if p2 <= 1e-3:
+            return False
+        u = p0 / p2
+        v = p1 / p2
+        u0 = min(u0, u)
+        u1 = max(u1, u)
+        v0 = min(v0, v)
+        v1 = max(v1, v)
+    out[0] = u0
+    out[1] = u1
+    out[2] = v0
+    out[3] = v1
+    return True
 
 
 def ground_truth_box(

@@ -16,11 +16,10 @@ format (DESIGN.md, "Data formats"):
 - **RGB frames** at ``fps`` (30) and **depth** at ``depth.fps`` (90; optional multiplicative
   noise, holes and a maximum range; unknown depth is stored as 0, DESIGN.md's convention);
 - **ground truth** at every epoch start ``k·epoch_us`` *and* at every frame time, merged into
-  one time-sorted :class:`GroundTruth` (the recording format holds one): frame entries use
-  the renderer's exact amodal box (:func:`spikefuse.sim.drone.ground_truth_box`) with the
-  frame's prey mask for occlusion; epoch entries project a fixed set of points on the prey's
-  surface (≈15 ms cheaper per sample, within a fraction of a px of the exact box) and use the
-  latest render's prey mask for occlusion. ``ground_truth.at(frame_t)`` is the frame's label;
+  one time-sorted :class:`GroundTruth` (the recording format holds one), all with the exact
+  amodal box (:func:`spikefuse.sim.drone.ground_truth_box`, closed form, tens of µs): frame
+  entries use the frame's prey mask for occlusion, epoch entries the latest render's.
+  ``ground_truth.at(frame_t)`` is the frame's label;
 - **IMU** — gyro (200 Hz) and accelerometer (62.5 Hz) from the predator's true motion, with
   bias and noise (:mod:`spikefuse.sim.imu_emulation`; camera-frame axes, specific force);
 - **self-velocity** — one reading per epoch (at its start): the true mean image-centre speed
@@ -423,8 +422,7 @@ def _grid(intr: CameraIntrinsics, n: int = 9, rect=None) -> tuple[np.ndarray, np
                       else rect)
     xs = (np.linspace(x0, x1, n) - intr.cx) / intr.fx
     ys = (np.linspace(y0, y1, n) - intr.cy) / intr.fy
-    gx, gy = np.meshgrid(xs, ys)
-    return gx.ravel(), gy.ravel()
+    return np.tile(xs, n), np.repeat(ys, n)  # = meshgrid(xs, ys), raveled
 
 
 def flow_speed_bound(omega_cam, velocity_cam, z_min_m: float, intr: CameraIntrinsics,
@@ -556,7 +554,7 @@ def depth_sensor(depth_z: np.ndarray, cfg: DepthConfig, rng: np.random.Generator
 
 def fast_prey_box(prey: PreyState | None, body_points: np.ndarray, pose: Pose,
                   intr: CameraIntrinsics, mask_has_prey: bool | None = None):
-    """Ground truth of the prey from points on its surface (fast, for per-epoch samples).
+    """Ground truth of the prey from points on its surface (an approximation of the exact box).
 
     Like :func:`spikefuse.sim.drone.ground_truth_box` (amodal box clipped to the image's pixel
     edges, centre = projection of the body centre, distance to the body centre), but the box
@@ -596,6 +594,17 @@ def fast_prey_box(prey: PreyState | None, body_points: np.ndarray, pose: Pose,
     else:
         center = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
     return center, np.array([x0, y0, x1 - x0, y1 - y0]), True, dist
+
+
+def _prey_box(prey: PreyState | None, pose: Pose, intr: CameraIntrinsics, shape: DroneShape,
+              mask_has_prey: bool | None):
+    """:func:`~spikefuse.sim.drone.ground_truth_box` (exact amodal box) with the occlusion
+    taken from a flag (whether the latest render's prey mask holds a prey pixel; ``None``
+    skips the check) instead of a mask."""
+    center, box, visible, dist = ground_truth_box(prey, pose, intr, shape)
+    if visible and mask_has_prey is False:
+        return np.full(2, np.nan), np.full(4, np.nan), False, dist
+    return center, box, visible, dist
 
 
 def static_displacement_px(depth_prev: np.ndarray, pose_prev: Pose, pose_new: Pose,
@@ -679,6 +688,7 @@ class _Track:
         self.tick_state = state
         self.tick_us = 0
         self.command = VelocityCommand()
+        self._memo: dict[int, PredatorState] = {}  # states since the tick (immutable)
 
     def set_command(self, t_us: int, command: VelocityCommand) -> None:
         self.tick_state = self.at(t_us)
@@ -686,6 +696,7 @@ class _Track:
         self.command = clip_command(command, self.limits)
         # re-evaluate at dt = 0 so the rates and acceleration are the new command's
         self.tick_state = step_predator(self.tick_state, self.command, 0.0, self.limits)
+        self._memo.clear()
 
     def at(self, t_us: int) -> PredatorState:
         dt = (t_us - self.tick_us) * 1e-6
@@ -693,7 +704,15 @@ class _Track:
             raise AssertionError("predator track queried before its tick")
         if dt == 0:
             return self.tick_state
-        return step_predator(self.tick_state, self.command, dt, self.limits)
+        # the loop asks for the same instants several times (step end, next step's start,
+        # probes): the state is a pure function of (tick state, command, t)
+        state = self._memo.get(t_us)
+        if state is None:
+            if len(self._memo) >= 8:
+                self._memo.clear()
+            state = self._memo[t_us] = step_predator(self.tick_state, self.command, dt,
+                                                     self.limits)
+        return state
 
 
 def _target_velocity(state: PredatorState, cmd: VelocityCommand) -> np.ndarray:
@@ -719,6 +738,7 @@ def simulate(
     diagnostics: list | None = None,
     stats: dict | None = None,
     compression: str | None = "blosc-lz4",
+    render_threads: int | None = None,
 ) -> Recording:
     """Runs one simulation.
 
@@ -742,6 +762,9 @@ def simulate(
             default: several times faster to write than gzip, which at 640×480 took about a
             quarter of the run), ``"gzip"`` (files readable without ``hdf5plugin``),
             ``"lzf"`` or ``None``.
+        render_threads: threads of each render (:class:`~spikefuse.sim.render.Renderer`'s
+            ``num_threads``; ``None``: the CPUs the process may run on). The recording does
+            not depend on it.
 
     Returns:
         The :class:`~spikefuse.events.recording.Recording` (file-backed and lazy when
@@ -758,7 +781,8 @@ def simulate(
     world_seed = cfg.seed if cfg.world_seed is None else cfg.world_seed
     world = World.build(world_cfg, world_seed)
     shape = DroneShape(span_m=cfg.prey_span_m)
-    renderer = Renderer(world, intr, prey_shape=shape, supersample=cfg.supersample)
+    renderer = Renderer(world, intr, prey_shape=shape, supersample=cfg.supersample,
+                        num_threads=render_threads)
     buf = renderer.new_buffers()
     body_points = prey_points(PreyState(np.zeros(3)), shape, 400)
     timers["setup_s"] = time.perf_counter() - wall0
@@ -821,8 +845,8 @@ def simulate(
                     "(+9.81 m/s^2 along up, i.e. accel_y = -9.81 when level and still); "
                     f"gyro {cfg.imu.gyro_rate_hz} Hz, accel {cfg.imu.accel_rate_hz} Hz held "
                     "on the gyro clock",
-        "ground_truth": "per epoch start (k*epoch_us, surface-point box) and per frame "
-                        "(exact amodal box), merged in time order",
+        "ground_truth": "per epoch start (k*epoch_us) and per frame, exact amodal box, "
+                        "merged in time order",
         "depth": "z-depth in m, 0 = unknown",
         "self_velocity": "true mean image-centre speed per epoch (px/s)"
                          + (f" with {cfg.self_velocity_noise} noise "
@@ -929,8 +953,8 @@ def simulate(
                     edge_zref.append(z_ref_current)
                     if tp < t_end:
                         t0 = time.perf_counter()
-                        epoch_gt.append((tp, fast_prey_box(prey_at(tp), body_points, st.pose,
-                                                           intr, mask_has_prey)))
+                        epoch_gt.append((tp, _prey_box(prey_at(tp), st.pose, intr, shape,
+                                                       mask_has_prey)))
                         timers["gt_s"] += time.perf_counter() - t0
                 elif kind == "gyro":
                     gyro_true.append(st.angular_velocity_camera())
@@ -951,8 +975,7 @@ def simulate(
                 frame=None if latest_frame is None else latest_frame[1],
                 frame_t_us=None if latest_frame is None else latest_frame[0],
                 depth=latest_depth, gyro=None,
-                truth=TargetState(*fast_prey_box(prey, body_points, state.pose, intr,
-                                                 mask_has_prey)),
+                truth=TargetState(*_prey_box(prey, state.pose, intr, shape, mask_has_prey)),
                 context={"intrinsics": intr, "sensor_size": cfg.sensor_size},
             )
             cmd = controller(t_us * 1e-6, obs)
@@ -1078,6 +1101,7 @@ def simulate(
             writer.abort()
         raise
     finally:
+        renderer.close()
         if bar is not None:
             bar.close()
 
@@ -1120,7 +1144,9 @@ def simulate(
     if writer is not None:
         from spikefuse.events.hdf5 import read_hdf5
 
-        return read_hdf5(out_path)
+        # the file was just written by this call: trusted, no checking process (it decoded
+        # the whole file again, ~5 % of a run at 640×480)
+        return read_hdf5(out_path, verify=False)
     events = np.concatenate(mem_events) if mem_events else empty_events()
     return Recording(
         events=events,

@@ -116,6 +116,30 @@ def test_render_is_deterministic_and_seed_dependent(intr):
     assert a.prey_mask.any() and a.prey_mask.tobytes() == c.prey_mask.tobytes()
 
 
+@pytest.mark.parametrize("name, size, ss", [("dense-forest", (160, 120), 1),
+                                           ("indoor-lab", (96, 72), 2)])
+def test_images_do_not_depend_on_the_number_of_threads(worlds, name, size, ss):
+    """Rows are shared out between threads; every output is the same bit for bit, for a
+    prey in view, one crossing the near plane and a camera among the objects."""
+    intr = CameraIntrinsics.from_fov(*size, 70.0)
+    cases = [(Pose.from_euler([0.5, -1.0, 2.0], 0.4, 0.05), PreyState([1.0, 6.0, 2.5], 0.3))]
+    near = Pose.from_euler([0.0, 0.0, 1.0], 0.3, -0.2)
+    cases.append((near, PreyState(near.position + near.rotation @ [0.0, 0.0, 0.15], 0.2)))
+    renders = {}
+    for n in (1, 2, 3):
+        r = Renderer(worlds[name], intr, supersample=ss, num_threads=n)
+        renders[n] = [r.render(pose, prey, 0.3).copy() for pose, prey in cases]
+        r.close()
+    for n in (2, 3):
+        for a, b in zip(renders[1], renders[n], strict=True):
+            for field in ("intensity", "rgb", "depth", "prey_mask"):
+                assert getattr(a, field).tobytes() == getattr(b, field).tobytes(), (n, field)
+    assert renders[1][0].prey_mask.any()
+    for bad in (0, -1, 1.5, True, 65):
+        with pytest.raises(ValueError, match="num_threads"):
+            Renderer(worlds[name], intr, num_threads=bad)
+
+
 @pytest.mark.parametrize("name", SHIPPED)
 def test_every_world_renders_valid_images(worlds, intr, name):
     r = Renderer(worlds[name], intr)
@@ -222,6 +246,76 @@ def test_prey_mask_matches_ground_truth_box(empty_field, position, yaw, pitch, r
     assert out.intensity[out.prey_mask].mean() < out.intensity[~out.prey_mask].mean()
     z = pose.world_to_camera(prey.position)[0, 2]
     assert np.all(np.abs(out.depth[out.prey_mask] - z) < shape.bounding_radius_m)
+
+
+def _bisection_bounds(state, shape, pose, intr):
+    """Reference image bounds: per primitive and side, bisection (80 steps) on the support
+    function of the plane through the camera centre (the renderer's former method)."""
+    from spikefuse.sim.drone import PRIM_BOX, PRIM_ELLIPSOID, prey_primitives
+
+    prims = prey_primitives(shape)
+    r_cb = pose.rotation.T @ state.rotation
+    kind = prims[:, 0].astype(int)
+    c = (prims[:, 1:4] @ state.rotation.T + state.position - pose.position) @ pose.rotation
+    axes = np.zeros((len(prims), 3, 3))
+    for m, row in enumerate(prims):
+        ca, sa = math.cos(row[7]), math.sin(row[7])
+        local = np.array([[ca, sa, 0.0], [-sa, ca, 0.0], [0.0, 0.0, 1.0]])
+        axes[m] = (r_cb @ local.T).T
+    half = prims[:, 4:7]
+
+    def support(n):
+        proj = np.einsum("mkj,mij->mki", n, axes)
+        base = np.einsum("mkj,mj->mk", n, c)
+        ell = np.sqrt(np.sum((half[:, None, :] * proj) ** 2, axis=2))
+        box = np.sum(half[:, None, :] * np.abs(proj), axis=2)
+        nn = np.sum(n * n, axis=2)
+        cyl = half[:, None, 0] * np.sqrt(np.maximum(nn - proj[..., 2] ** 2, 0.0)) \
+            + half[:, None, 2] * np.abs(proj[..., 2])
+        k = kind[:, None]
+        return base + np.where(k == PRIM_ELLIPSOID, ell, np.where(k == PRIM_BOX, box, cyl))
+
+    m = len(kind)
+    centre_u = np.stack([c[:, 0] / c[:, 2]] * 2 + [c[:, 1] / c[:, 2]] * 2, 1)
+    lo = centre_u.copy()
+    hi = np.zeros((m, 4))
+    hi[:, 0] = hi[:, 2] = 1e6
+    hi[:, 1] = hi[:, 3] = -1e6
+    sigma = np.array([1.0, -1.0, 1.0, -1.0])
+    axis = np.array([0, 0, 1, 1])
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        n = np.zeros((m, 4, 3))
+        n[:, np.arange(4), axis] = sigma
+        n[:, :, 2] = -sigma * mid
+        inside = support(n) > 0
+        lo = np.where(inside, mid, lo)
+        hi = np.where(inside, hi, mid)
+    u = 0.5 * (lo + hi)
+    return (intr.fx * u[:, 1].min() + intr.cx, intr.fx * u[:, 0].max() + intr.cx,
+            intr.fy * u[:, 3].min() + intr.cy, intr.fy * u[:, 2].max() + intr.cy)
+
+
+def test_closed_form_prey_bounds_match_support_function_bisection():
+    """The closed-form silhouette bounds equal a bisection on the support functions."""
+    intr = CameraIntrinsics.from_fov(640, 480, 70.0)
+    rng = np.random.default_rng(7)
+    for k in range(40):
+        shape = DroneShape(span_m=float(rng.uniform(0.2, 1.2)))
+        pose = Pose.from_euler(rng.uniform(-2, 2, 3) + [0, 0, 2], *rng.uniform(-0.5, 0.5, 3))
+        dist = rng.uniform(0.8, 30.0)
+        target = pose.position + pose.rotation @ np.array([*rng.uniform(-0.5, 0.5, 2), 1.0]) \
+            * dist
+        prey = PreyState(target, *rng.uniform(-3, 3, 1), pitch_rad=rng.uniform(-0.6, 0.6),
+                         roll_rad=rng.uniform(-0.6, 0.6))
+        got = prey_image_bounds(prey, shape, pose, intr)
+        if got is None:  # part of the drone at or behind the camera plane
+            continue
+        np.testing.assert_allclose(got, _bisection_bounds(prey, shape, pose, intr),
+                                   atol=1e-6, rtol=0, err_msg=f"case {k}")
+    # behind the camera plane: no pinhole bounds
+    pose = Pose.from_euler([0.0, 0.0, 2.0], 0.0, 0.0)
+    assert prey_image_bounds(PreyState([0.0, 0.1, 2.0]), DroneShape(), pose, intr) is None
 
 
 def test_ground_truth_visibility_out_of_view_clipping_and_occlusion(intr):

@@ -73,6 +73,18 @@ def test_same_seed_same_hdf5_datasets_and_other_seed_differs(tmp_path):
     assert not np.array_equal(a["imu/gyro"], c["imu/gyro"])
 
 
+def test_recording_does_not_depend_on_the_render_threads(tmp_path):
+    cfg = small(seconds=0.08, trajectory=TrajectoryConfig(kind="zigzag", speed_m_s=4.0),
+                predator=MotionProgram(kind="sinusoidal-yaw", yaw_rate_rad_s=0.6), seed=5)
+    for n in (1, 2):
+        simulate(cfg, tmp_path / f"t{n}.h5", progress=False, render_threads=n).close()
+    a, _ = _datasets(tmp_path / "t1.h5")
+    b, _ = _datasets(tmp_path / "t2.h5")
+    assert set(a) == set(b) and a["events/t"].size > 100
+    for key in a:
+        assert a[key].tobytes() == b[key].tobytes(), key
+
+
 def test_streams_rates_and_layout():
     cfg = small(seconds=0.3, trajectory=TrajectoryConfig(kind="straight", speed_m_s=2.0),
                 predator=MotionProgram(kind="constant-yaw", yaw_rate_rad_s=0.3),
