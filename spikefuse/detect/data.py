@@ -519,6 +519,8 @@ class DroneVideoDataModule(L.LightningDataModule):
         crop_size: ``(width, height)`` random training crops (``None``: whole frames); see
             :class:`DroneFrameDataset`.
         crop_object_prob: probability that a training crop holds the drone.
+        eval_roots: validate and test only on the held-out videos of these roots (e.g. the
+            real videos while training on real + sim); ``None``: every root's.
         max_videos_per_split: keep at most this many videos per split (evenly spread over the
             sorted list), for quick runs; ``None`` for all.
         shuffle_chunk: run length of :class:`ChunkShuffleSampler` for training.
@@ -545,6 +547,7 @@ class DroneVideoDataModule(L.LightningDataModule):
         contrast: float = 0.2,
         crop_size: tuple[int, int] | None = None,
         crop_object_prob: float = 0.7,
+        eval_roots: list[str] | None = None,
         max_videos_per_split: int | None = None,
         shuffle_chunk: int = 8,
         seed: int = 0,
@@ -570,6 +573,10 @@ class DroneVideoDataModule(L.LightningDataModule):
                 for k in splits:
                     splits[k] += part[k]
             splits = {k: sorted(v, key=lambda e: e.key) for k, v in splits.items()}
+            if hp.eval_roots is not None:
+                keep = {Path(resolve_data_root(r)).resolve() for r in hp.eval_roots}
+                for k in ("val", "test"):
+                    splits[k] = [e for e in splits[k] if Path(e.root).resolve() in keep]
             if hp.max_videos_per_split is not None:
                 m = int(hp.max_videos_per_split)
                 for k, v in splits.items():

@@ -26,7 +26,7 @@ import lightning as L
 import torch
 
 from spikefuse.detect.data import DISTANCE_BINS, DRONE_LABEL
-from spikefuse.detect.zoo import build_detector, save_detector
+from spikefuse.detect.zoo import build_detector, load_detector, save_detector
 
 
 def _map_backend() -> tuple[str | None, str | None]:
@@ -134,6 +134,10 @@ class DetectorModule(L.LightningModule):
         score_threshold: top score at or above which a frame is called "drone".
         centre_radius_px: centre accuracy radius in original px.
         compute_map: compute COCO mAP@0.5 (needs torchmetrics and pycocotools).
+        init_weights: a local checkpoint (Lightning ``.ckpt`` of this module, a
+            :func:`~spikefuse.detect.save_detector` file or a state dict) whose weights start
+            the model (read with ``weights_only=True``; the name and classes must match) — to
+            go on training with new data settings without resuming the old run's state.
         train_at_input_size: in training, feed images to the model at their own size (the
             transform still normalizes) instead of rescaling them to ``image_min_size``; use it
             with the data module's random crops so a crop is not blown up to a full frame.
@@ -156,11 +160,16 @@ class DetectorModule(L.LightningModule):
         score_threshold: float = 0.5,
         centre_radius_px: float = 50.0,
         compute_map: bool = True,
+        init_weights: str | None = None,
         train_at_input_size: bool = False,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
-        self.model = build_detector(name, num_classes=num_classes, **self._build_kwargs())
+        if init_weights is not None:
+            self.model = load_detector(name, init_weights, num_classes=num_classes,
+                                       **self._build_kwargs()).train()
+        else:
+            self.model = build_detector(name, num_classes=num_classes, **self._build_kwargs())
         # torchvision's GeneralizedRCNNTransform skips its resize in training when this is set
         self.model.transform._skip_resize = bool(train_at_input_size)
         self.frame_metrics = {s: DroneFrameMetrics(centre_radius_px, score_threshold)

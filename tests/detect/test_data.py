@@ -282,3 +282,14 @@ def test_training_crops_reach_the_loader(tiny_root):
         assert b.shape[0] <= 1 and bool((b[:, 2:] <= torch.tensor([32.0, 24.0])).all())
     val_images, _ = next(iter(dm.val_dataloader()))
     assert val_images[0].shape[-2:] == (TINY_SIZE[1], TINY_SIZE[0])  # whole frames
+
+
+def test_eval_roots_keep_only_their_held_out_videos(tmp_path):
+    real = make_tiny_layout(tmp_path / "real")
+    other = make_tiny_layout(tmp_path / "other")
+    dm = DroneVideoDataModule(root=[str(real), str(other)], val_fraction=0.5,
+                              eval_roots=[str(real)])
+    splits = dm._split()
+    assert {Path(e.root).resolve() for e in splits["val"]} == {Path(real).resolve()}
+    assert {Path(e.root).resolve() for e in splits["train"]} == {Path(real).resolve(),
+                                                                 Path(other).resolve()}
