@@ -108,3 +108,22 @@ def test_training_step_returns_the_loss_sum(tiny_dm):
 def test_bad_optimizer_and_name():
     with pytest.raises(ValueError, match="unknown detector"):
         DetectorModule(name="nope")
+
+
+def test_init_weights_start_from_a_checkpoint_and_skip_resize(tmp_path):
+    torch.manual_seed(0)
+    a = DetectorModule(name="fcos_tiny", image_min_size=48, image_max_size=64, compute_map=False)
+    path = a.export_detector(tmp_path / "a.pt")
+    b = DetectorModule(name="fcos_tiny", image_min_size=48, image_max_size=64,
+                       compute_map=False, init_weights=str(path), train_at_input_size=True)
+    assert b.model.training and b.model.transform._skip_resize
+    assert not a.model.transform._skip_resize
+    x = [torch.rand(3, 48, 64)]
+    a.eval()
+    b.eval()
+    with torch.no_grad():
+        pa, pb = a(x)[0], b(x)[0]
+    torch.testing.assert_close(pa["boxes"], pb["boxes"])
+    torch.testing.assert_close(pa["scores"], pb["scores"])
+    with pytest.raises(ValueError, match="no such checkpoint"):
+        DetectorModule(name="fcos_tiny", init_weights=str(tmp_path / "missing.pt"))
