@@ -4,7 +4,7 @@
 # python eval/dse.py --config configs/dse/fusion_videos.yaml --out out/dse/fusion_videos
 name: fusion_videos
 sources:
-  videos: {root: ../shared/data/drone-videos, classes: [drone], split: val, max_videos: 17,
+  videos: {root: ../shared/data/drone-videos, classes: [drone], split: val, max_videos: 8,
            max_frames: 150}
 grid:
   detector: [default]

@@ -60,12 +60,14 @@ class FusionConfig:
         snn_radius_px: two consecutive SNN outputs closer than this (px, inclusive) are
             temporally consistent and raise the suspicion.
         anchor_radius_px: an SNN output within this distance (px, inclusive) of the anchor is
-            consistent with the CNN. The authors' code used about 122 px for both radii (at
-            640×480); the defaults here are 40 px, below the 50 px accuracy radius, so an SNN
-            output the metric would count as wrong rarely passes as consistent (measured on a
-            3 s simulated sparse-forest sequence at 320×240 with an exact CNN at 63 ms: fused
-            accuracy 0.97 at 40 px, 0.06 at 122 px; ``configs/dse/fusion_videos.yaml`` sweeps
-            it on the real videos).
+            consistent with the CNN. The default is the authors' 122 px (at 640×480), for
+            both radii. Measured with ``configs/dse/fusion_videos.yaml`` (8 held-out real drone
+            videos, static camera, shipped detector): fused accuracy 0.918 at 122 px, 0.877 at
+            40, 0.816 at 20 (CNN-only 0.932; SNN radius 40 px). Where the SNN is less accurate
+            than the metric's radius, a radius below it is better: on a 3 s simulated
+            sparse-forest sequence at 320×240 (default filter: 4 % of SNN outputs within
+            50 px) with an exact CNN at 63 ms, fused accuracy 0.97 at 40 px and 0.06 at
+            122 px — the chase uses 40.
         suspicion_threshold: the SNN alone becomes the fused output when the suspicion is
             strictly above this (the authors used 6).
         suspicion_max: cap of the suspicion level (``None``: no cap). A cap bounds how long a
@@ -85,8 +87,8 @@ class FusionConfig:
             an unknown mode or a non-positive age.
     """
 
-    snn_radius_px: float = 40.0
-    anchor_radius_px: float = 40.0
+    snn_radius_px: float = 122.0
+    anchor_radius_px: float = 122.0
     suspicion_threshold: int = 6
     suspicion_max: int | None = 12
     suspicion_with_anchor: bool = True

@@ -64,7 +64,9 @@ class ChaseConfig:
             host before the run (:func:`measure_filter_latency_ms`).
         schedule: the CNN schedule (``None``: ``max_rate`` for ``mode="cnn"``, else the
             adaptive schedule with the on-demand trigger).
-        fusion: Algorithm 2's settings.
+        fusion: Algorithm 2's settings; default 40 px radii (below the 50 px accuracy radius:
+            the simulated SNN is less accurate than that, see
+            :class:`~spikefuse.fusion.FusionConfig`).
         seed: seed of the velocity noise.
     """
 
@@ -80,7 +82,8 @@ class ChaseConfig:
     cnn_latency_ms: float = 63.0
     snn_latency_ms: float | None = None
     schedule: CnnSchedule | None = None
-    fusion: FusionConfig = field(default_factory=FusionConfig)
+    fusion: FusionConfig = field(
+        default_factory=lambda: FusionConfig(snn_radius_px=40.0, anchor_radius_px=40.0))
     seed: int = 0
 
     def __post_init__(self) -> None:
