@@ -39,7 +39,10 @@ def _tiny_args(root: Path | list[Path], model: str, tmp_path: Path) -> list[str]
 
 
 def test_configs_exist():
-    assert len(DETECTORS) == 9 and DATA and TRAINERS
+    from spikefuse.detect import DETECTOR_NAMES
+
+    assert set(DETECTOR_NAMES) <= {p.stem for p in DETECTORS}  # one per zoo model, and recipes
+    assert DATA and TRAINERS
 
 
 @pytest.mark.parametrize("config", DETECTORS + DATA + TRAINERS, ids=lambda p: p.stem)
