@@ -34,7 +34,7 @@ def _tiny_args(root: Path | list[Path], model: str, tmp_path: Path) -> list[str]
     return ["--data.init_args.root", "[" + ",".join(str(r) for r in roots) + "]",
             "--data.init_args.resize", "[128, 96]", "--data.init_args.batch_size", "2",
             "--data.init_args.num_workers", "0", "--data.init_args.val_fraction", "0.5",
-            "--data.init_args.frame_stride", "5", *size,
+            "--data.init_args.frame_stride", "5", "--data.init_args.eval_roots", "null", *size,
             "--trainer.fast_dev_run", "1", "--trainer.default_root_dir", str(tmp_path)]
 
 
