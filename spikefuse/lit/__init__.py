@@ -2,5 +2,9 @@
 
 from spikefuse.detect.data import DroneVideoDataModule
 from spikefuse.lit.detector import DetectorModule, DroneFrameMetrics
+from spikefuse.lit.filter import FilterModule, LocalizationCounts
+from spikefuse.lit.joint import SpikeFuseModule
+from spikefuse.lit.recording_data import RecordingDataModule, RecordingEpochs
 
-__all__ = ["DetectorModule", "DroneFrameMetrics", "DroneVideoDataModule"]
+__all__ = ["DetectorModule", "DroneFrameMetrics", "DroneVideoDataModule", "FilterModule",
+           "LocalizationCounts", "RecordingDataModule", "RecordingEpochs", "SpikeFuseModule"]

@@ -114,6 +114,18 @@ class DroneFrameMetrics:
         return out
 
 
+def detector_build_kwargs(detector_kwargs: dict[str, Any] | None, image_min_size: int | None,
+                          image_max_size: int | None) -> dict[str, Any]:
+    """The :func:`~spikefuse.detect.build_detector` keyword arguments of a system's settings:
+    ``detector_kwargs`` with the transform's ``min_size`` / ``max_size`` (px) when given."""
+    kwargs = dict(detector_kwargs or {})
+    if image_min_size is not None:
+        kwargs["min_size"] = int(image_min_size)
+    if image_max_size is not None:
+        kwargs["max_size"] = int(image_max_size)
+    return kwargs
+
+
 class DetectorModule(L.LightningModule):
     """Trains and evaluates a zoo detector on frames with drone boxes.
 
@@ -187,12 +199,7 @@ class DetectorModule(L.LightningModule):
 
     def _build_kwargs(self) -> dict[str, Any]:
         hp = self.hparams
-        kwargs = dict(hp.detector_kwargs or {})
-        if hp.image_min_size is not None:
-            kwargs["min_size"] = int(hp.image_min_size)
-        if hp.image_max_size is not None:
-            kwargs["max_size"] = int(hp.image_max_size)
-        return kwargs
+        return detector_build_kwargs(hp.detector_kwargs, hp.image_min_size, hp.image_max_size)
 
     def forward(self, images: list[torch.Tensor]) -> list[dict[str, torch.Tensor]]:
         """Detections (``boxes`` xyxy, ``scores``, ``labels``) per image, in eval mode."""
@@ -289,4 +296,5 @@ class DetectorModule(L.LightningModule):
         return save_detector(self.model, path, hp.name, hp.num_classes, **self._build_kwargs())
 
 
-__all__ = ["MAP_BACKEND", "MAP_UNAVAILABLE", "DetectorModule", "DroneFrameMetrics"]
+__all__ = ["MAP_BACKEND", "MAP_UNAVAILABLE", "DetectorModule", "DroneFrameMetrics",
+           "detector_build_kwargs"]
