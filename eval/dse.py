@@ -32,11 +32,13 @@ def _run_one(args: tuple) -> dict:
     return dse.run_cell(cell, Path(out))
 
 
-def _group(rows: list[dict], key: str) -> dict:
-    """rows → {(source group, value): [rows]} with sim worlds as their own groups."""
+def _group(rows: list[dict], key: str, others: list[str] = ()) -> dict:
+    """rows → {(source group, value): [rows]} with sim worlds as their own groups, and one
+    group per value of the ``others`` swept keys (e.g. each detector of a latency sweep)."""
     out: dict = {}
     for r in rows:
         group = r["sequence"].split("/")[0] if r["source"] == "sim" else "real videos"
+        group = ", ".join([group] + [f"{k} {r[k]}" for k in others])
         out.setdefault((group, r[key]), []).append(r)
     return out
 
@@ -63,16 +65,20 @@ def report(out: Path, sweep: dict) -> str:
              "sd over replicates (sim seeds, real videos); accuracy = outputs within "
              f"{sweep.get('fixed', {}).get('radius_px', 50)} px.", ""]
     for key in swept:
-        groups = _group(rows, key)
+        groups = _group(rows, key, [k for k in swept if k != key])
         sources = sorted({g for g, _ in groups})
         values = sorted({v for _, v in groups}, key=lambda v: (_num(v), str(v)))
-        fig, axes = plt.subplots(1, len(sources), figsize=(4.6 * len(sources), 3.8),
+        ncols = min(3, len(sources))
+        nrows = -(-len(sources) // ncols)
+        fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 3.8 * nrows),
                                  squeeze=False)
+        for ax in axes.flat[len(sources):]:
+            ax.set_visible(False)
         lines += [f"## Accuracy against `{key}`", "", f"![{key}]({key}.png)", "",
                   "| source | " + key + " | SNN | CNN-only | fused | CNN-only tracking | "
                   "fused tracking | fused/CNN-only outputs per s | n |",
                   "|---|---|---|---|---|---|---|---|---|"]
-        for ax, src in zip(axes[0], sources, strict=True):
+        for ax, src in zip(axes.flat, sources, strict=False):
             for stream, colour in (("snn", "tab:orange"), ("cnn", "tab:green"),
                                    ("fused", "tab:red")):
                 xs, ms, sds = [], [], []

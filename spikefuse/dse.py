@@ -53,6 +53,13 @@ GRID_DEFAULTS: dict[str, Any] = {"span": 10, "velocity_noise_percent": 0.0, "epo
 """Grid values when a sweep does not list a key; ``"fixed"`` radii come from ``fixed.fusion``
 (else :class:`~spikefuse.fusion.FusionConfig`'s defaults)."""
 
+FIXED_KEYS = ("hist_bin", "velocity_step_px", "velocity_bin_px_s", "radius_px", "fusion")
+"""Settings a sweep may fix: the filter's histogram bin ``β`` (px, default 1); its velocity bin,
+either ``velocity_step_px`` (``Δ_v``, px swept per epoch, default 1) or ``velocity_bin_px_s``
+(a bin of that many px/s: ``Δ_v = velocity_bin_px_s · τ``, so that the table's bins mean the
+same self-velocities at every epoch length); the accuracy radius (px, 50) and
+:class:`~spikefuse.fusion.FusionConfig` fields."""
+
 RESULT_COLUMNS = (
     "cell_id", "sweep", "source", "sequence", "replicate", *GRID_KEYS, "cnn_latency_used_ms",
     "snn_accuracy", "snn_tracking", "snn_throughput_hz", "cnn_accuracy", "cnn_tracking",
@@ -100,8 +107,12 @@ class Cell:
 
     @property
     def cell_id(self) -> str:
-        """A stable id from the sweep, sequence and setting (the resume key)."""
-        text = json.dumps([self.sweep, self.sequence.name, list(self.setting)], default=str)
+        """A stable id from the sweep, sequence, setting and fixed settings (the resume key:
+        a cell whose fixed settings changed is run again)."""
+        parts = [self.sweep, self.sequence.name, list(self.setting)]
+        if self.fixed:
+            parts.append(list(self.fixed))
+        text = json.dumps(parts, default=str)
         return hashlib.sha1(text.encode()).hexdigest()[:16]
 
 
@@ -136,6 +147,11 @@ def load_sweep(path: str | Path) -> dict[str, Any]:
     for k, v in grid.items():
         if not isinstance(v, list) or not v:
             raise ValueError(f"{p}: grid.{k} must be a non-empty list")
+    bad = set(cfg.get("fixed") or {}) - set(FIXED_KEYS)
+    if bad:
+        raise ValueError(f"{p}: unknown fixed keys {sorted(bad)}; known: {list(FIXED_KEYS)}")
+    if {"velocity_step_px", "velocity_bin_px_s"} <= set(cfg.get("fixed") or {}):
+        raise ValueError(f"{p}: fix velocity_step_px or velocity_bin_px_s, not both")
     sources = cfg.get("sources") or {}
     if not sources or set(sources) - {"sim", "videos"}:
         raise ValueError(f"{p}: sources must name 'sim' and/or 'videos'")
@@ -218,7 +234,14 @@ def read_done(csv_path: Path) -> set[str]:
 
 def sequence_path(out: Path, seq: Sequence_) -> Path:
     """Where a sim sequence's recording is cached."""
-    return out / "sequences" / f"{seq.name.replace('/', '_')}.h5"
+    return out / "sequences" / f"{sequence_key(seq)}.h5"
+
+
+def sequence_key(seq: Sequence_) -> str:
+    """A file-name key of a sequence: its name and a hash of its spec (so a cache made with
+    other settings is never reused)."""
+    digest = hashlib.sha1(json.dumps(list(seq.spec), default=str).encode()).hexdigest()[:8]
+    return f"{seq.name.replace('/', '_')}_{digest}"
 
 
 def ensure_sim_sequence(out: Path, seq: Sequence_) -> Path:
@@ -236,13 +259,19 @@ def ensure_sim_sequence(out: Path, seq: Sequence_) -> Path:
     kwargs = {}
     if predator:
         kwargs["predator"] = MotionProgram(**predator)
+    trajectory = seq.get("trajectory", "zigzag")
+    if isinstance(trajectory, dict):  # TrajectoryConfig fields
+        try:
+            trajectory = TrajectoryConfig(**trajectory)
+        except TypeError as exc:
+            raise ValueError(f"{seq.name}: trajectory: {exc} (fields of "
+                             "spikefuse.sim.trajectories.TrajectoryConfig)") from None
+    else:
+        trajectory = TrajectoryConfig(kind=trajectory,
+                                      speed_m_s=float(seq.get("prey_speed_m_s", 3.0)),
+                                      start_distance_m=float(seq.get("prey_distance_m", 5.0)))
     cfg = SimConfig(world=seq.get("world"), seconds=float(seq.get("seconds", 3.0)), width=int(w),
-                    height=int(h), seed=int(seq.get("seed")),
-                    trajectory=TrajectoryConfig(kind=seq.get("trajectory", "zigzag"),
-                                                speed_m_s=float(seq.get("prey_speed_m_s", 3.0)),
-                                                start_distance_m=float(
-                                                    seq.get("prey_distance_m", 5.0))),
-                    **kwargs)
+                    height=int(h), seed=int(seq.get("seed")), trajectory=trajectory, **kwargs)
     tmp = path.with_suffix(".partial.h5")
     if tmp.exists():
         tmp.unlink()
@@ -306,6 +335,13 @@ def _detector(name: str):
     return det, name
 
 
+def velocity_step_px(fixed: dict[str, Any], epoch_us: int) -> float:
+    """The filter's ``Δ_v`` (px per epoch) of a sweep's fixed settings (:data:`FIXED_KEYS`)."""
+    if "velocity_bin_px_s" in fixed:
+        return float(fixed["velocity_bin_px_s"]) * epoch_us / 1e6
+    return float(fixed.get("velocity_step_px", 1.0))
+
+
 def run_cell(cell: Cell, out: Path) -> dict[str, Any]:
     """Runs one cell and returns its CSV row (:data:`RESULT_COLUMNS`)."""
     import torch
@@ -325,7 +361,8 @@ def run_cell(cell: Cell, out: Path) -> dict[str, Any]:
         epoch_us = int(round(float(s["epoch_ms"]) * 1000))
         cfg = FilterConfig(width=rec.sensor_size[0], height=rec.sensor_size[1],
                            span=int(s["span"]), epoch_us=epoch_us,
-                           hist_bin=int(fixed.get("hist_bin", 1)))
+                           hist_bin=int(fixed.get("hist_bin", 1)),
+                           velocity_step_px=velocity_step_px(fixed, epoch_us))
         noise = float(s["velocity_noise_percent"])
         if noise > 0 and rec.self_velocity is not None:
             sv = rec.self_velocity.to_memory()
@@ -336,7 +373,7 @@ def run_cell(cell: Cell, out: Path) -> dict[str, Any]:
         truth = rec.ground_truth
         frames = rec.frames
         cache = DetectionCache(out / "detections" / label.replace("/", "_")
-                               / f"{seq.name.replace('/', '_')}.json", det) if det else None
+                               / f"{sequence_key(seq)}.json", det) if det else None
 
         def detect(i: int) -> Detection:
             if cache is None:

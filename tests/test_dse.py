@@ -80,3 +80,39 @@ def test_bad_sweeps(tmp_path):
         dse.load_sweep(bad)
     with pytest.raises(ValueError, match="no such sweep"):
         dse.load_sweep(tmp_path / "missing.yaml")
+    bad.write_text("name: x\nsources: {sim: {}}\ngrid: {span: [8]}\nfixed: {hist_bins: 4}\n")
+    with pytest.raises(ValueError, match="unknown fixed keys"):
+        dse.load_sweep(bad)
+    bad.write_text("name: x\nsources: {sim: {}}\ngrid: {span: [8]}\n"
+                   "fixed: {velocity_step_px: 0.1, velocity_bin_px_s: 10}\n")
+    with pytest.raises(ValueError, match="not both"):
+        dse.load_sweep(bad)
+
+
+def test_velocity_bins_in_px_per_second_scale_with_the_epoch():
+    assert dse.velocity_step_px({"velocity_bin_px_s": 13.2}, 3780) == pytest.approx(0.049896)
+    assert dse.velocity_step_px({"velocity_bin_px_s": 13.2}, 40000) == pytest.approx(0.528)
+    assert dse.velocity_step_px({"velocity_step_px": 0.05}, 40000) == 0.05
+    assert dse.velocity_step_px({}, 3780) == 1.0
+
+
+def test_caches_and_ids_follow_every_setting(tmp_path):
+    """A changed scenario gets its own sequence file; changed fixed settings a new cell id (so
+    a resumed sweep never reuses results or recordings made with other settings)."""
+    sweep = dse.load_sweep(ROOT / "configs" / "dse" / "tiny.yaml")
+    seq = dse.list_sequences(sweep)[0]
+    other = dict(sweep, sources={"sim": dict(sweep["sources"]["sim"], seconds=0.5)})
+    seq2 = dse.list_sequences(other)[0]
+    assert seq.name == seq2.name
+    assert dse.sequence_path(tmp_path, seq) != dse.sequence_path(tmp_path, seq2)
+    a = dse.expand_cells(sweep, [seq])[0]
+    b = dse.expand_cells(dict(sweep, fixed={**sweep["fixed"], "hist_bin": 8}), [seq])[0]
+    assert a.setting == b.setting and a.cell_id != b.cell_id
+
+
+def test_a_bad_trajectory_field_is_named(tmp_path):
+    sweep = dse.load_sweep(ROOT / "configs" / "dse" / "tiny.yaml")
+    sweep["sources"]["sim"]["trajectory"] = {"kind": "zigzag", "speed": 3.0}
+    seq = dse.list_sequences(sweep)[0]
+    with pytest.raises(ValueError, match="trajectory"):
+        dse.ensure_sim_sequence(tmp_path, seq)

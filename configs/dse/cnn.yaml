@@ -1,12 +1,22 @@
-# Fig. 11B-C: the CNN — detector checkpoints (add your trained ones) and latencies. "default" is
-# the shipped detector; "measured" its latency on this host.
+# Fig. 11B-C and Fig. 7: the CNN — detector checkpoints (add your trained ones) and latencies.
+# "default" is the shipped detector, "oracle" the ground truth standing in for a perfect CNN;
+# the shipped detector's own latency on this host ("measured", 240-300 ms here) lies inside the
+# swept range ("measured" has no meaning for the oracle, so it is not in the grid).
+# python eval/dse.py --config configs/dse/cnn.yaml --out out/dse/cnn --jobs 2
+# Sim scenario (as eval/finetune_filter.py): a fast evasive prey (0.5 m drone, zigzag at 6 m/s,
+# 2 m ahead) while the predator sweeps its yaw (0.5 rad/s, the sim's default). The scene then
+# sweeps < 0.5 px per 3.78 ms epoch at 320x240, so the velocity bins are 13.2 px/s wide
+# (0.05 px per 3.78 ms epoch, scaled with the epoch): with the default 1 px per epoch every
+# epoch falls in bin 0, where V[0] = 0 and the self-velocity input could not act at all.
 name: cnn
 sources:
   videos: {root: ../shared/data/drone-videos, classes: [drone], split: val, max_videos: 3,
            max_frames: 150}
   sim: {worlds: [sparse-forest, dense-forest], seeds: [0, 1, 2], seconds: 3.0, size: [320, 240],
-        trajectory: zigzag, prey_distance_m: 5.0}
+        trajectory: {kind: zigzag, speed_m_s: 6.0, start_distance_m: 2.0, zigzag_angle_deg: 80.0,
+                     cone_deg: 10.0, start_elevation_deg: 5.0, start_spread_deg: 10.0}}
 grid:
-  detector: [default]
-  cnn_latency_ms: [measured, 30, 100, 300, 1000]
-fixed: {hist_bin: 10, radius_px: 50, fusion: {anchor_radius_px: 40, snn_radius_px: 40}}
+  detector: [default, oracle]
+  cnn_latency_ms: [30, 100, 300, 1000]
+fixed: {hist_bin: 10, velocity_bin_px_s: 13.2, radius_px: 50,
+        fusion: {anchor_radius_px: 40, snn_radius_px: 40}}
