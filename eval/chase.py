@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import math
 import sys
 import time
@@ -40,6 +41,7 @@ def _one(job: dict) -> tuple[dict, dict]:
     from spikefuse.sim.chase_report import chase_row, latency_accuracy_points
     from spikefuse.sim.simulate import SimConfig
     from spikefuse.sim.trajectories import TrajectoryConfig
+    from spikefuse.snn.config import FilterConfig
 
     torch.set_num_threads(1)
     if job["oracle"]:
@@ -53,9 +55,12 @@ def _one(job: dict) -> tuple[dict, dict]:
                     trajectory=TrajectoryConfig(kind=job["trajectory"],
                                                 speed_m_s=job["prey_speed"],
                                                 start_distance_m=job["prey_distance"]))
+    fcfg = FilterConfig(width=sim.width, height=sim.height, epoch_us=sim.epoch_us,
+                        hist_bin=job["hist_bin"])
     t0 = time.perf_counter()
     res, _, rec = run_chase(sim, ChaseConfig(mode=job["mode"], cnn_latency_ms=job["latency_ms"],
-                                             seed=job["seed"]), detect, oracle=oracle)
+                                             seed=job["seed"]), detect, oracle=oracle,
+                            filter_config=fcfg)
     row = chase_row(res, world=job["world"], trajectory=job["trajectory"], seed=job["seed"])
     row["wall_s"] = time.perf_counter() - t0
     plot = {"points": latency_accuracy_points(res), "predator_xy": res.predator_xy,
@@ -128,6 +133,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--oracle", action="store_true", help="ground truth as the CNN")
     p.add_argument("--cnn-latency-ms", type=float, default=None,
                    help="CNN latency (default: the detector's, measured once here)")
+    p.add_argument("--hist-bin", type=int, default=10,
+                   help="the filter's layer-4 bin width, px (10; 1 is FilterConfig's default)")
     p.add_argument("--jobs", type=int, default=1, help="parallel processes (1)")
     args = p.parse_args(argv)
     w, h = (int(v) for v in args.size.lower().split("x"))
@@ -136,16 +143,33 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 
+    settings = {"seconds": args.seconds, "size": [w, h], "prey_speed": args.prey_speed,
+                "prey_distance": args.prey_distance, "detector": args.detector,
+                "oracle": args.oracle, "cnn_latency_ms": args.cnn_latency_ms,
+                "hist_bin": args.hist_bin}
+    settings_path = out / "settings.json"
+    measured = None
+    if settings_path.exists():  # a resumed protocol: the same settings, the same latency
+        old = json.loads(settings_path.read_text())
+        measured = old.pop("measured_latency_ms", None)
+        diff = sorted(k for k in settings if old.get(k) != settings[k])
+        if diff:
+            raise ValueError(f"{out} holds chases run with other settings ({', '.join(diff)}: "
+                             f"{ {k: old.get(k) for k in diff} }); use another --out")
     if args.cnn_latency_ms is not None:
         latency_ms, how = float(args.cnn_latency_ms), "given"
     elif args.oracle:
         raise ValueError("--oracle needs --cnn-latency-ms (the oracle has no latency of its own)")
+    elif measured is not None:
+        latency_ms, how = float(measured), f"measured here when {settings_path.name} was written"
     else:
         from spikefuse.detect.infer import FrameDetector
 
         latency_ms = FrameDetector.from_checkpoint(args.detector, threads=1) \
             .measure_latency_ms((w, h))
         how = "measured here, 1 thread"
+        measured = latency_ms
+    settings_path.write_text(json.dumps({**settings, "measured_latency_ms": measured}, indent=1))
     print(f"CNN latency {latency_ms:.1f} ms ({how}); detector: "
           f"{'oracle' if args.oracle else args.detector or 'shipped default'}")
 
@@ -166,7 +190,8 @@ def main(argv: list[str] | None = None) -> int:
                                  "mode": mode, "seconds": args.seconds, "size": (w, h),
                                  "prey_speed": args.prey_speed,
                                  "prey_distance": args.prey_distance, "oracle": args.oracle,
-                                 "detector": args.detector, "latency_ms": latency_ms})
+                                 "detector": args.detector, "latency_ms": latency_ms,
+                                 "hist_bin": args.hist_bin})
     print(f"{len(jobs)} chases to run ({len(done)} already in {csv_path})")
     fields = [*ROW_COLUMNS, "wall_s"]
     plots: dict[tuple, dict] = {}

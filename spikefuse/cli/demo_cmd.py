@@ -46,6 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="use the ground truth as the CNN (no checkpoint needed)")
     parser.add_argument("--cnn-latency-ms", type=float, default=None,
                         help="CNN latency (default: the detector's, measured on this host)")
+    parser.add_argument("--hist-bin", type=int, default=10,
+                        help="the filter's layer-4 bin width in px (10)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (0)")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace the outputs of an earlier run in --out")
@@ -76,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
     )
     from spikefuse.sim.simulate import SimConfig
     from spikefuse.sim.trajectories import TrajectoryConfig
+    from spikefuse.snn.config import FilterConfig
 
     width, height = _parse_size(args.size)
     if not 0.5 <= args.seconds <= 60:
@@ -114,13 +117,15 @@ def run(args: argparse.Namespace) -> int:
                                                 speed_m_s=float(args.prey_speed),
                                                 start_distance_m=float(args.prey_distance)),
                     seed=int(args.seed))
+    fcfg = FilterConfig(width=width, height=height, epoch_us=sim.epoch_us,
+                        hist_bin=int(args.hist_bin))
     results, rows, frames = {}, [], []
     for mode in ("cnn", "fused"):
         t0 = time.perf_counter()
         on_frame = (lambda t, rgb: frames.append((t, rgb.copy()))) if mode == "fused" else None
         res, ctl, rec = run_chase(sim, ChaseConfig(mode=mode, cnn_latency_ms=latency_ms,
                                                    seed=args.seed),
-                                  detect, oracle=oracle, on_frame=on_frame)
+                                  detect, oracle=oracle, on_frame=on_frame, filter_config=fcfg)
         results[mode] = res
         rows.append(chase_row(res, world=args.world, trajectory=args.trajectory,
                               seed=args.seed))

@@ -41,6 +41,11 @@ def test_tiny_protocol_runs_and_resumes(tmp_path, chase_script, capsys):
     assert "0 chases to run (2 already" in capsys.readouterr().out
     with (tmp_path / "results.csv").open() as fh:
         assert len(list(csv.DictReader(fh))) == 2
+    # resuming into the folder with other settings would mix protocols: refused, nothing lost
+    with pytest.raises(ValueError, match="hist_bin"):
+        chase_script.main([*args, "--hist-bin", "4"])
+    with (tmp_path / "results.csv").open() as fh:
+        assert len(list(csv.DictReader(fh))) == 2
 
 
 def test_oracle_needs_a_latency(tmp_path, chase_script):
