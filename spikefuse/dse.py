@@ -329,10 +329,18 @@ def _detector(name: str):
     """``(detect(rgb) -> Detection | None, label)``; ``None`` for the oracle."""
     if name == "oracle":
         return None, "oracle"
-    from spikefuse.detect.infer import FrameDetector
+    from spikefuse.detect.infer import FrameDetector, default_checkpoint
 
-    det = FrameDetector.from_checkpoint(None if name == "default" else name, threads=1)
-    return det, name
+    path = default_checkpoint() if name == "default" else Path(name)
+    det = FrameDetector.from_checkpoint(path, threads=1)
+    return det, detector_label(name, path)
+
+
+def detector_label(name: str, path: Path) -> str:
+    """The cache label of a detector: its name and a hash of the checkpoint's bytes (so a
+    retrained checkpoint at the same path is never served the old one's detections)."""
+    digest = hashlib.sha1(Path(path).read_bytes()).hexdigest()[:8]
+    return f"{Path(name).stem if name != 'default' else name}-{digest}"
 
 
 def velocity_step_px(fixed: dict[str, Any], epoch_us: int) -> float:

@@ -116,3 +116,12 @@ def test_a_bad_trajectory_field_is_named(tmp_path):
     seq = dse.list_sequences(sweep)[0]
     with pytest.raises(ValueError, match="trajectory"):
         dse.ensure_sim_sequence(tmp_path, seq)
+
+
+def test_detector_label_follows_the_checkpoint_bytes(tmp_path):
+    ckpt = tmp_path / "mine.pt"
+    ckpt.write_bytes(b"one")
+    a = dse.detector_label(str(ckpt), ckpt)
+    ckpt.write_bytes(b"two")
+    b = dse.detector_label(str(ckpt), ckpt)
+    assert a.startswith("mine-") and b.startswith("mine-") and a != b
