@@ -1,0 +1,114 @@
+"""Detector metrics against the score threshold on the held-out real drone videos.
+
+Runs a detector checkpoint once over the validation frames of the drone-videos layout (held out
+by video, as in training: ``val_fraction`` 0.2, ``split_seed`` 0, every ``--stride``-th labelled
+frame, whole frames) and prints, per score threshold:
+
+- ``centre acc (top box)``: frames with a drone whose top-scoring drone box, whatever its score,
+  has its centre within 50 px of the true one (what ``DetectorModule`` logs as
+  ``val/centre_acc``);
+- ``centre acc (called)``: the same, counting only frames where the top score reaches the
+  threshold (what the fusion and ``spikefuse detect`` use: below it the CNN reports no drone);
+- per distance bin (close / medium / distant) of the latter;
+- ``false drone``: frames of bird / airplane / helicopter videos called "drone".
+
+Choosing a threshold on these same frames and quoting them is optimistic: the layout has no
+separate test split. Example::
+
+    python eval/detector_thresholds.py runs/detector/version_2/checkpoints/last.ckpt
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
+
+THRESHOLDS = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+
+
+def called_metrics(records: list[tuple], threshold: float, bins: tuple[str, ...]
+                   ) -> dict[str, float]:
+    """The metrics of ``(score, hit, has_drone, negative, distance_bin)`` records at a
+    threshold (pure; ``score`` is NaN without a drone box)."""
+    drone = [r for r in records if r[2]]
+    neg = [r for r in records if r[3]]
+    out = {"centre_top": sum(r[1] for r in drone) / len(drone) if drone else float("nan"),
+           "centre_called": (sum(r[1] and r[0] >= threshold for r in drone) / len(drone)
+                             if drone else float("nan")),
+           "false_drone": (sum(r[0] >= threshold for r in neg) / len(neg)
+                           if neg else float("nan")),
+           "drone_frames": float(len(drone)), "negative_frames": float(len(neg))}
+    for b in bins:
+        sel = [r for r in drone if r[4] == b]
+        out[f"called_{b}"] = (sum(r[1] and r[0] >= threshold for r in sel) / len(sel)
+                              if sel else float("nan"))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("checkpoint", help="a DetectorModule .ckpt or an exported .pt")
+    p.add_argument("--root", default=None, help="drone-videos root (the shared one)")
+    p.add_argument("--stride", type=int, default=30, help="every N-th labelled frame (30)")
+    p.add_argument("--radius", type=float, default=50.0, help="centre radius, px (50)")
+    p.add_argument("--thresholds", type=float, nargs="+", default=list(THRESHOLDS))
+    args = p.parse_args(argv)
+
+    import math
+
+    import torch
+
+    from spikefuse.detect.data import DISTANCE_BINS, DroneVideoDataModule
+    from spikefuse.detect.infer import best_drone_box
+    from spikefuse.detect.zoo import load_detector
+
+    torch.set_num_threads(2)
+    ckpt = Path(args.checkpoint)
+    if ckpt.suffix == ".ckpt":
+        from spikefuse.lit.detector import DetectorModule
+
+        model = DetectorModule.load_from_checkpoint(ckpt, map_location="cpu",
+                                                    weights_only=False).model
+    else:
+        model = load_detector("fcos_tiny", ckpt)
+    model.eval()
+    dm = DroneVideoDataModule(root=args.root, batch_size=4, num_workers=0,
+                              eval_frame_stride=args.stride, augment=False)
+    dm.setup("validate")
+    records = []
+    with torch.no_grad():
+        for images, targets in dm.val_dataloader():
+            for pred, t in zip(model(images), targets, strict=True):
+                score, box = best_drone_box(pred)
+                has = t["boxes"].shape[0] > 0
+                hit = False
+                if has and box is not None:
+                    scale = t.get("scale", torch.ones(2))
+                    pc = torch.tensor([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2]) / scale
+                    tb = t["boxes"][0]
+                    tc = (tb[:2] + tb[2:]) / 2 / scale
+                    hit = bool(torch.linalg.vector_norm(pc - tc) <= args.radius)
+                d = int(t.get("distance_bin", torch.tensor(-1)))
+                records.append((score if not math.isnan(score) else -1.0, hit, has,
+                                bool(t.get("negative", torch.tensor(False))),
+                                DISTANCE_BINS[d] if 0 <= d < len(DISTANCE_BINS) else None))
+    first = called_metrics(records, 0.5, DISTANCE_BINS)
+    print(f"{ckpt}: {int(first['drone_frames'])} frames with a drone, "
+          f"{int(first['negative_frames'])} bird/airplane/helicopter frames "
+          f"(held-out videos, every {args.stride}th frame); centre acc (top box, any score) "
+          f"{first['centre_top']:.3f}")
+    head = ["threshold", "centre acc (called)", *(f"{b}" for b in DISTANCE_BINS), "false drone"]
+    print(" | ".join(head))
+    for th in args.thresholds:
+        m = called_metrics(records, th, DISTANCE_BINS)
+        print(" | ".join([f"{th:.2f}", f"{m['centre_called']:.3f}",
+                          *(f"{m[f'called_{b}']:.3f}" for b in DISTANCE_BINS),
+                          f"{m['false_drone']:.3f}"]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
