@@ -8,7 +8,8 @@
 #       --config detector-frames --prey-distance 14 --out data/sim-far
 # then
 #   python train/train.py fit --config configs/detector/default.yaml
-# and export the best checkpoint with DetectorModule.export_detector (see train/README.md).
+# then stages 2 and 3 (default_stage2.yaml, default_stage3.yaml), and export the best checkpoint
+# with train/export_detector.py (see train/README.md).
 # Training runs on random 256×256 crops (fast on a CPU; the drone or, in bird/airplane/
 # helicopter videos, the distractor is inside 70 % of them); validation on whole frames.
 model:
