@@ -32,7 +32,7 @@ THRESHOLDS = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 def called_metrics(records: list[tuple], threshold: float, bins: tuple[str, ...]
                    ) -> dict[str, float]:
     """The metrics of ``(score, hit, has_drone, negative, distance_bin)`` records at a
-    threshold (pure; ``score`` is NaN without a drone box)."""
+    threshold (pure; ``score`` is ``-inf`` without a drone box)."""
     drone = [r for r in records if r[2]]
     neg = [r for r in records if r[3]]
     out = {"centre_top": sum(r[1] for r in drone) / len(drone) if drone else float("nan"),
@@ -57,13 +57,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--thresholds", type=float, nargs="+", default=list(THRESHOLDS))
     args = p.parse_args(argv)
 
-    import math
-
     import torch
 
     from spikefuse.detect.data import DISTANCE_BINS, DroneVideoDataModule
-    from spikefuse.detect.infer import best_drone_box
     from spikefuse.detect.zoo import load_detector
+    from spikefuse.lit.detector import top_drone_hit
 
     torch.set_num_threads(2)
     ckpt = Path(args.checkpoint)
@@ -82,17 +80,9 @@ def main(argv: list[str] | None = None) -> int:
     with torch.no_grad():
         for images, targets in dm.val_dataloader():
             for pred, t in zip(model(images), targets, strict=True):
-                score, box = best_drone_box(pred)
-                has = t["boxes"].shape[0] > 0
-                hit = False
-                if has and box is not None:
-                    scale = t.get("scale", torch.ones(2))
-                    pc = torch.tensor([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2]) / scale
-                    tb = t["boxes"][0]
-                    tc = (tb[:2] + tb[2:]) / 2 / scale
-                    hit = bool(torch.linalg.vector_norm(pc - tc) <= args.radius)
+                score, hit = top_drone_hit(pred, t, args.radius)
                 d = int(t.get("distance_bin", torch.tensor(-1)))
-                records.append((score if not math.isnan(score) else -1.0, hit, has,
+                records.append((score, hit, t["boxes"].shape[0] > 0,
                                 bool(t.get("negative", torch.tensor(False))),
                                 DISTANCE_BINS[d] if 0 <= d < len(DISTANCE_BINS) else None))
     first = called_metrics(records, 0.5, DISTANCE_BINS)

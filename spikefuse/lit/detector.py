@@ -45,6 +45,35 @@ MAP_BACKEND, MAP_UNAVAILABLE = _map_backend()
 MODEL_TARGET_KEYS = ("boxes", "labels")
 
 
+def top_drone_hit(pred: dict[str, torch.Tensor], target: dict[str, torch.Tensor],
+                  radius_px: float) -> tuple[float, bool]:
+    """The top-scoring drone box of one prediction against one frame's target.
+
+    Args:
+        pred: ``boxes`` (N, 4) xyxy, ``scores``, ``labels`` (the model's frame px).
+        target: ``boxes`` (M, 4) xyxy; optional ``scale`` (x, y) from original-frame px to the
+            model's px.
+        radius_px: hit radius in original-frame px.
+
+    Returns:
+        ``(score, hit)``: the top drone score (``-inf`` without a drone box) and whether its
+        centre lies within ``radius_px`` of the target's first box centre (``False`` without
+        a drone box or a target box).
+    """
+    drone = pred["labels"] == DRONE_LABEL
+    scores, boxes = pred["scores"][drone], pred["boxes"][drone]
+    if scores.numel() == 0:
+        return float("-inf"), False
+    top = int(scores.argmax())
+    if target["boxes"].shape[0] == 0:
+        return float(scores[top]), False
+    scale = target.get("scale", torch.ones(2)).to(boxes.device)
+    pc = (boxes[top, :2] + boxes[top, 2:]) / 2 / scale
+    tb = target["boxes"][0].to(boxes.device)
+    tc = (tb[:2] + tb[2:]) / 2 / scale
+    return float(scores[top]), bool(torch.linalg.vector_norm(pc - tc) <= radius_px)
+
+
 class DroneFrameMetrics:
     """Centre accuracy and drone-present precision/recall, accumulated over frames.
 
@@ -70,10 +99,8 @@ class DroneFrameMetrics:
                targets: list[dict[str, torch.Tensor]]) -> None:
         c = self.counts
         for p, t in zip(preds, targets, strict=True):
-            drone = p["labels"] == DRONE_LABEL
-            scores, boxes = p["scores"][drone], p["boxes"][drone]
-            top = int(scores.argmax()) if scores.numel() else -1
-            called = top >= 0 and float(scores[top]) >= self.score_threshold
+            score, hit = top_drone_hit(p, t, self.centre_radius_px)
+            called = score >= self.score_threshold
             has = t["boxes"].shape[0] > 0
             c["tp" if called and has else "fp" if called else "fn" if has else "tn"] += 1
             if bool(t.get("negative", torch.tensor(False))):
@@ -81,13 +108,7 @@ class DroneFrameMetrics:
                 c["neg_alarms"] += float(called)
             if not has:
                 continue
-            scale = t.get("scale", torch.ones(2)).to(boxes.device)
-            hit = 0.0
-            if top >= 0:
-                pc = (boxes[top, :2] + boxes[top, 2:]) / 2 / scale
-                tb = t["boxes"][0].to(boxes.device)
-                tc = (tb[:2] + tb[2:]) / 2 / scale
-                hit = float(torch.linalg.vector_norm(pc - tc) <= self.centre_radius_px)
+            hit = float(hit)
             c["drone_frames"] += 1
             c["hit"] += hit
             d = int(t.get("distance_bin", torch.tensor(-1)))
@@ -297,4 +318,4 @@ class DetectorModule(L.LightningModule):
 
 
 __all__ = ["MAP_BACKEND", "MAP_UNAVAILABLE", "DetectorModule", "DroneFrameMetrics",
-           "detector_build_kwargs"]
+           "detector_build_kwargs", "top_drone_hit"]

@@ -127,3 +127,18 @@ def test_init_weights_start_from_a_checkpoint_and_skip_resize(tmp_path):
     torch.testing.assert_close(pa["scores"], pb["scores"])
     with pytest.raises(ValueError, match="no such checkpoint"):
         DetectorModule(name="fcos_tiny", init_weights=str(tmp_path / "missing.pt"))
+
+
+def test_top_drone_hit_hand_cases():
+    from spikefuse.lit.detector import top_drone_hit
+
+    pred = {"boxes": torch.tensor([[0.0, 0.0, 20.0, 20.0], [100.0, 100.0, 120.0, 120.0]]),
+            "scores": torch.tensor([0.9, 0.4]), "labels": torch.tensor([2, 1])}
+    near = {"boxes": torch.tensor([[105.0, 105.0, 125.0, 125.0]])}
+    far = {"boxes": torch.tensor([[300.0, 300.0, 320.0, 320.0]])}
+    assert top_drone_hit(pred, near, 50.0) == (pytest.approx(0.4), True)  # label 2 ignored
+    assert top_drone_hit(pred, far, 50.0)[1] is False
+    # the scale maps model px back to original px: 283 px apart in model px, 35 px at 1/8
+    assert top_drone_hit(pred, {**far, "scale": torch.tensor([8.0, 8.0])}, 50.0)[1] is True
+    none = {"boxes": torch.zeros(0, 4), "scores": torch.zeros(0), "labels": torch.zeros(0)}
+    assert top_drone_hit(none, near, 50.0) == (float("-inf"), False)
