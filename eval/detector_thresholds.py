@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    from spikefuse.detect.data import DISTANCE_BINS, DroneVideoDataModule
+    from spikefuse.detect.data import DISTANCE_BINS, DroneVideoDataModule, target_drone_boxes
     from spikefuse.detect.zoo import load_detector
     from spikefuse.lit.detector import top_drone_hit
 
@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
         model = DetectorModule.load_from_checkpoint(ckpt, map_location="cpu",
                                                     weights_only=False).model
     else:
-        model = load_detector("fcos_tiny", ckpt)
+        model = load_detector(None, ckpt)
     model.eval()
     dm = DroneVideoDataModule(root=args.root, batch_size=4, num_workers=0,
                               eval_frame_stride=args.stride, augment=False)
@@ -82,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
             for pred, t in zip(model(images), targets, strict=True):
                 score, hit = top_drone_hit(pred, t, args.radius)
                 d = int(t.get("distance_bin", torch.tensor(-1)))
-                records.append((score, hit, t["boxes"].shape[0] > 0,
+                records.append((score, hit, target_drone_boxes(t).shape[0] > 0,
                                 bool(t.get("negative", torch.tensor(False))),
                                 DISTANCE_BINS[d] if 0 <= d < len(DISTANCE_BINS) else None))
     first = called_metrics(records, 0.5, DISTANCE_BINS)

@@ -8,8 +8,10 @@ A root holds ``index.csv``, ``videos/<name>.mp4`` and ``labels/<name>.csv`` (the
   ``[0, 1]`` (RGB), ``target`` a dict with ``boxes`` ``(N, 4)`` float32 in ``xyxy`` px of the
   returned image (CSV ``x, y, w, h`` → ``x, y, x + w, y + h``) and ``labels`` ``(N,)`` int64, 1 =
   drone. Frames of a drone video where ``present`` is 0 have no box. Videos of any other class
-  (airplane, bird, helicopter) are **negatives**: all their frames have no box — their CSV boxes
-  are the distractor objects, never drones. A target also carries ``scale`` (``(2,)``, returned
+  (airplane, bird, helicopter) are **negatives**: their CSV boxes are the distractor objects,
+  never drones, so their frames have no box — or, with ``distractor_labels``, the object's box
+  with its class's index in :data:`~spikefuse.detect.zoo.DETECTION_CLASSES` (2–4), for a
+  detector with that many classes that learns what is *not* a drone. A target also carries ``scale`` (``(2,)``, returned
   px per original px in x and y), ``video`` (the dataset's video index), ``frame`` (the video
   frame), ``negative`` (a video of another class) and ``distance_bin`` (index into
   :data:`DISTANCE_BINS`, −1 when unknown), for the metrics; the detector sees only boxes and
@@ -49,10 +51,8 @@ from spikefuse.events.labels import (
     read_drone_index,
     read_drone_label_table,
 )
+from spikefuse.detect.zoo import DETECTION_CLASSES, DRONE_LABEL
 from spikefuse.events.video import VideoFrames
-
-DRONE_LABEL = 1
-"""The class index of a drone (0 is the background)."""
 
 DISTANCE_BINS = ("close", "medium", "distant")
 """Distance bins of the index, in the order of a target's ``distance_bin``."""
@@ -207,9 +207,15 @@ def split_videos(
     return {s: sorted(v, key=lambda e: e.key) for s, v in out.items()}
 
 
+def target_drone_boxes(target: dict[str, torch.Tensor]) -> torch.Tensor:
+    """The drone boxes ``(M, 4)`` of a target (all of them when it has no ``labels``)."""
+    labels = target.get("labels")
+    return target["boxes"] if labels is None else target["boxes"][labels == DRONE_LABEL]
+
+
 def random_crop(img: torch.Tensor, boxes: np.ndarray, size: tuple[int, int],
                 object_prob: float, rng: np.random.Generator,
-                focus: np.ndarray | None = None) -> tuple[torch.Tensor, np.ndarray]:
+                focus: np.ndarray | None = None) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
     """A random ``size = (width, height)`` crop of an image and its boxes.
 
     Args:
@@ -223,8 +229,9 @@ def random_crop(img: torch.Tensor, boxes: np.ndarray, size: tuple[int, int],
             (For a no-drone frame, the labelled bird or airplane: a hard negative.)
 
     Returns:
-        The crop ``(C, height, width)`` and its boxes, shifted, clipped, and dropped when less
-        than half of a box's area stays inside.
+        The crop ``(C, height, width)``, its boxes (shifted, clipped, and dropped when less
+        than half of a box's area stays inside) and which input boxes were kept (``(N,)``
+        bool).
     """
     cw, ch = size
     _, h, w = img.shape
@@ -245,12 +252,13 @@ def random_crop(img: torch.Tensor, boxes: np.ndarray, size: tuple[int, int],
                 y0 = int(rng.integers(lo_y, hi_y + 1))
     crop = img[:, y0:y0 + ch, x0:x0 + cw]
     if not len(boxes):
-        return crop, boxes
+        return crop, boxes, np.zeros(0, dtype=bool)
     shifted = boxes - np.array([x0, y0, x0, y0], dtype=float)
     clipped = np.clip(shifted, 0, [cw, ch, cw, ch])
     area = np.prod(np.maximum(shifted[:, 2:] - shifted[:, :2], 1e-9), axis=1)
-    kept = np.prod(np.maximum(clipped[:, 2:] - clipped[:, :2], 0), axis=1)
-    return crop, clipped[kept >= 0.5 * area]
+    inside = np.prod(np.maximum(clipped[:, 2:] - clipped[:, :2], 0), axis=1)
+    keep = inside >= 0.5 * area
+    return crop, clipped[keep], keep
 
 
 class DroneFrameDataset(Dataset):
@@ -261,7 +269,10 @@ class DroneFrameDataset(Dataset):
         frame_stride: use every ``frame_stride``-th labelled frame.
         frame_offset: first frame used (``0 ≤ frame_offset < frame_stride`` is typical).
         include_absent: keep drone-video frames without the drone (no box).
-        include_negatives: keep the videos of other classes (all frames without a box).
+        include_negatives: keep the videos of other classes (frames without a drone box).
+        distractor_labels: give a negative video's labelled object its box and its class
+            (:data:`~spikefuse.detect.zoo.DETECTION_CLASSES`); otherwise its frames have no
+            box.
         resize: ``(width, height)`` of the returned images (boxes scaled alike); ``None`` keeps
             the video size.
         augment: apply the random flip and jitter.
@@ -290,6 +301,7 @@ class DroneFrameDataset(Dataset):
         frame_offset: int = 0,
         include_absent: bool = True,
         include_negatives: bool = True,
+        distractor_labels: bool = False,
         resize: tuple[int, int] | None = None,
         augment: bool = False,
         hflip_prob: float = 0.5,
@@ -331,13 +343,19 @@ class DroneFrameDataset(Dataset):
         self.frame_cache = int(frame_cache)
         self.videos: list[VideoEntry] = []
         self._paths: list[Path] = []
+        self.distractor_labels = bool(distractor_labels)
         self._boxes: list[np.ndarray] = []  # per video: (labelled, 4) xyxy, NaN = no drone box
         self._objects: list[np.ndarray] = []  # per video: the labelled object's box (any class)
+        self._object_labels: list[int] = []  # per video: the labelled object's class index
         items: list[tuple[int, int]] = []
         for entry in videos:
             negative = not entry.info.is_drone
             if negative and not include_negatives:
                 continue
+            object_class = entry.info.object_class.lower()
+            if negative and self.distractor_labels and object_class not in DETECTION_CLASSES[2:]:
+                raise ValueError(f"{entry.key}: class {entry.info.object_class!r} has no "
+                                 f"distractor label (known: {DETECTION_CLASSES[2:]})")
             paths = drone_video_paths(entry.root, entry.info)
             table = read_drone_label_table(paths.labels)
             n = min(table.labelled_frames, entry.info.labelled_frames or table.labelled_frames)
@@ -354,6 +372,8 @@ class DroneFrameDataset(Dataset):
             self._paths.append(paths.video)
             self._boxes.append(xyxy)
             self._objects.append(objects)
+            self._object_labels.append(DETECTION_CLASSES.index(object_class) if negative
+                                       else DRONE_LABEL)
             items += [(v, int(f)) for f in frames]
         self.items = np.asarray(items, dtype=np.int64).reshape(-1, 2)
         self._open: OrderedDict[int, VideoFrames] = OrderedDict()
@@ -398,6 +418,9 @@ class DroneFrameDataset(Dataset):
         rgb = self.read_frame(index)
         h0, w0 = rgb.shape[:2]
         box = self._boxes[v][f]
+        label = DRONE_LABEL
+        if self.distractor_labels and not entry.info.is_drone:
+            box, label = self._objects[v][f], self._object_labels[v]
         boxes = box[None, :].copy() if np.isfinite(box[0]) else np.zeros((0, 4))
         focus = self._objects[v][f].copy()
         sx = sy = 1.0
@@ -421,15 +444,15 @@ class DroneFrameDataset(Dataset):
             b = rng.uniform(-self.brightness, self.brightness)
             img = ((img - img.mean()) * c + img.mean() + b).clamp_(0.0, 1.0)
             if self.crop_size is not None:
-                img, boxes = random_crop(img, boxes, self.crop_size, self.crop_object_prob, rng,
-                                         focus=focus)
+                img, boxes, _ = random_crop(img, boxes, self.crop_size, self.crop_object_prob,
+                                            rng, focus=focus)
         h, w = img.shape[-2:]
         if len(boxes):
             boxes = np.clip(boxes, 0, [w, h, w, h])
         dist = entry.info.distance_bin
         target = {
             "boxes": torch.as_tensor(boxes, dtype=torch.float32).reshape(-1, 4),
-            "labels": torch.full((len(boxes),), DRONE_LABEL, dtype=torch.int64),
+            "labels": torch.full((len(boxes),), label, dtype=torch.int64),
             "scale": torch.tensor([sx, sy], dtype=torch.float32),
             "video": torch.tensor(v),
             "frame": torch.tensor(f),
@@ -511,6 +534,9 @@ class DroneVideoDataModule(L.LightningDataModule):
         eval_frame_stride: validation/test frame stride (``None``: ``frame_stride``).
         include_absent: keep drone-video frames without the drone.
         include_negatives: keep airplane/bird/helicopter videos (no-drone frames).
+        distractor_labels: label their objects with their own classes, for a detector with
+            ``len(DETECTION_CLASSES)`` classes (see :class:`DroneFrameDataset`); the metrics
+            still score drones only.
         resize: ``(width, height)`` of the images, ``None`` for the video size.
         augment: augment the training frames.
         hflip_prob: flip probability.
@@ -540,6 +566,7 @@ class DroneVideoDataModule(L.LightningDataModule):
         eval_frame_stride: int | None = None,
         include_absent: bool = True,
         include_negatives: bool = True,
+        distractor_labels: bool = False,
         resize: tuple[int, int] | None = None,
         augment: bool = True,
         hflip_prob: float = 0.5,
@@ -595,6 +622,7 @@ class DroneVideoDataModule(L.LightningDataModule):
             self.datasets[split] = DroneFrameDataset(
                 self._split()[split], frame_stride=stride,
                 include_absent=hp.include_absent, include_negatives=hp.include_negatives,
+                distractor_labels=hp.distractor_labels,
                 resize=hp.resize, augment=hp.augment and train, hflip_prob=hp.hflip_prob,
                 brightness=hp.brightness, contrast=hp.contrast, seed=hp.seed,
                 crop_size=hp.crop_size if train else None,
@@ -642,4 +670,5 @@ class DroneVideoDataModule(L.LightningDataModule):
 __all__ = ["DISTANCE_BINS", "DRONE_LABEL", "SHARED_DATA_ENV", "ChunkShuffleSampler",
            "DroneFrameDataset", "DroneVideoDataModule", "VideoEntry", "collate_detection",
            "default_drone_videos_root", "list_videos", "random_crop", "resolve_data_root",
+           "target_drone_boxes",
            "split_videos"]

@@ -14,11 +14,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from spikefuse.detect.zoo import load_detector
+from spikefuse.detect.zoo import DRONE_LABEL, load_detector
 from spikefuse.fusion.timeline import Detection
-
-DRONE_LABEL = 1
-"""The class index of a drone in every zoo detector (0 is the background)."""
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "fcos_tiny_default.pt"
 """Where the shipped default detector lives (inside the package)."""

@@ -2,7 +2,9 @@
 
 Every model is a plain :class:`torch.nn.Module` of a torchvision detection class (Faster R-CNN,
 RetinaNet, FCOS, SSD) with ``num_classes`` outputs, class 0 being the background and class 1 the
-drone. Weights are never downloaded: the builders are called with ``weights=None,
+drone (:data:`DRONE_LABEL`); a detector trained with the distractor classes has
+``len(DETECTION_CLASSES)`` classes, 2–4 being the airplane, bird and helicopter that a drone
+detector must not call a drone (:data:`DETECTION_CLASSES`). Weights are never downloaded: the builders are called with ``weights=None,
 weights_backbone=None``, so a model starts from torchvision's random initialisation until a local
 checkpoint is loaded (:func:`load_detector`).
 
@@ -42,6 +44,13 @@ from torch import nn
 from torchvision.models import detection
 from torchvision.models.detection.anchor_utils import AnchorGenerator
 from torchvision.ops import MultiScaleRoIAlign
+
+DRONE_LABEL = 1
+"""The class index of a drone in every zoo detector (0 is the background)."""
+
+DETECTION_CLASSES = ("background", "drone", "airplane", "bird", "helicopter")
+"""Class names by index for a detector trained with the distractor classes (the classes of the
+drone-videos layout); a plain drone detector uses the first two."""
 
 CHECKPOINT_FORMAT = "spikefuse-detector-v1"
 """The ``format`` entry of a checkpoint written by :func:`save_detector`."""
@@ -317,11 +326,66 @@ def _extract_state_dict(obj: Any, path: Path) -> tuple[dict[str, torch.Tensor], 
     raise ValueError(f"{path}: no model weights found (keys: {sorted(obj)[:8]})")
 
 
+def _class_rows_layout(key: str) -> tuple[str, int] | None:
+    """How a class-dependent head tensor lays out its rows: ``("anchor_major", 1)`` for
+    ``(anchors, classes)`` (FCOS, RetinaNet, SSD classification heads), ``("class_major", k)``
+    for ``(classes, k)`` (Faster R-CNN's box predictor); ``None`` for any other tensor."""
+    if "classification_head" in key:
+        return "anchor_major", 1
+    if "box_predictor.cls_score" in key:
+        return "class_major", 1
+    if "box_predictor.bbox_pred" in key:
+        return "class_major", 4
+    return None
+
+
+def grow_class_rows(old: torch.Tensor, new: torch.Tensor, key: str, old_classes: int,
+                    new_classes: int) -> torch.Tensor:
+    """A class-dependent head tensor for more classes: the old classes' rows copied into
+    ``new`` (a freshly initialised tensor of the larger model), the added classes' rows kept.
+
+    Args:
+        old: the checkpoint's tensor, rows for ``old_classes``.
+        new: the model's tensor, rows for ``new_classes`` (same trailing shape).
+        key: its state-dict key (selects the row layout).
+        old_classes: classes of the checkpoint, background included.
+        new_classes: classes of the model (> ``old_classes``).
+
+    Returns:
+        The merged tensor (a copy of ``new``).
+
+    Raises:
+        ValueError: when the tensor is not a known class-dependent head tensor or the shapes
+            do not fit the layout.
+    """
+    layout = _class_rows_layout(key)
+    if layout is None or old.shape[1:] != new.shape[1:]:
+        raise ValueError(f"{key}: {tuple(old.shape)} → {tuple(new.shape)} is not a class-head "
+                         "tensor that can grow")
+    kind, k = layout
+    rows_old, rows_new = old.shape[0], new.shape[0]
+    if kind == "anchor_major":
+        anchors = rows_old // old_classes
+        if anchors * old_classes != rows_old or anchors * new_classes != rows_new:
+            raise ValueError(f"{key}: {rows_old} and {rows_new} rows do not fit "
+                             f"{old_classes} → {new_classes} classes")
+        out = new.detach().clone().view(anchors, new_classes, *new.shape[1:])
+        out[:, :old_classes] = old.view(anchors, old_classes, *old.shape[1:])
+    else:
+        if rows_old != old_classes * k or rows_new != new_classes * k:
+            raise ValueError(f"{key}: {rows_old} and {rows_new} rows do not fit "
+                             f"{old_classes} → {new_classes} classes × {k}")
+        out = new.detach().clone()
+        out[:rows_old] = old
+    return out.reshape(new.shape)
+
+
 def load_detector(
     name: str | None,
     checkpoint_path: str | Path,
     num_classes: int | None = None,
     map_location: str | torch.device = "cpu",
+    grow_classes: bool = False,
     **kwargs: Any,
 ) -> nn.Module:
     """Builds a zoo detector and loads local weights into it, safely.
@@ -335,6 +399,10 @@ def load_detector(
         checkpoint_path: the local file.
         num_classes: the number of classes; ``None`` for the stored one (else 2).
         map_location: where the tensors go.
+        grow_classes: allow a checkpoint with fewer classes than ``num_classes``: its classes
+            keep their head rows (:func:`grow_class_rows`) and the added classes start from
+            the model's initialisation — to go on training a drone detector with the
+            distractor classes.
         **kwargs: :func:`build_detector` keyword arguments; they override the stored ones.
 
     Returns:
@@ -365,6 +433,14 @@ def load_detector(
         num_classes = meta.get("num_classes") or 2
     build_kwargs = {**(meta.get("kwargs") or {}), **kwargs}
     model = build_detector(name, num_classes=num_classes, **build_kwargs)
+    stored_classes = meta.get("num_classes") or 2
+    if grow_classes and stored_classes != num_classes:
+        if stored_classes > num_classes:
+            raise ValueError(f"{path}: holds {stored_classes} classes; grow_classes cannot "
+                             f"shrink it to {num_classes}")
+        own = model.state_dict()
+        state = {k: grow_class_rows(v, own[k], k, stored_classes, num_classes)
+                 if k in own and own[k].shape != v.shape else v for k, v in state.items()}
     try:
         model.load_state_dict(state, strict=True)
     except RuntimeError as exc:
@@ -385,5 +461,6 @@ def checkpoint_bytes(model: nn.Module) -> int:
     return buf.getbuffer().nbytes
 
 
-__all__ = ["CHECKPOINT_FORMAT", "DETECTOR_NAMES", "TinyBackbone", "build_detector",
-           "checkpoint_bytes", "count_parameters", "load_detector", "save_detector"]
+__all__ = ["CHECKPOINT_FORMAT", "DETECTION_CLASSES", "DETECTOR_NAMES", "DRONE_LABEL",
+           "TinyBackbone", "build_detector", "checkpoint_bytes", "count_parameters",
+           "grow_class_rows", "load_detector", "save_detector"]

@@ -2,7 +2,7 @@
 
 Metrics, logged under ``val/`` (and ``test/``) once per epoch:
 
-- ``map_50``: COCO mAP at IoU 0.5 (torchmetrics ``MeanAveragePrecision(iou_thresholds=[0.5])``,
+- ``map_50``: COCO mAP at IoU 0.5 of the drone class (torchmetrics ``MeanAveragePrecision(iou_thresholds=[0.5])``,
   with pycocotools or faster_coco_eval as its backend). When torchmetrics or a backend is
   missing it is not computed; :data:`MAP_UNAVAILABLE` says why and the module warns once.
 - ``centre_acc``: on frames with a drone, the fraction where the top-scoring drone box's centre
@@ -13,6 +13,10 @@ Metrics, logged under ``val/`` (and ``test/``) once per epoch:
   its top drone score is ≥ ``score_threshold``; ``false_alarm``: the fraction of frames without
   a drone called "drone"; ``false_alarm_negatives``: the same on the frames of the
   airplane/bird/helicopter videos only (the issue's selectivity target).
+- ``called_centre_acc``: on frames with a drone, the fraction whose top drone box is a centre
+  hit *and* called (score ≥ ``score_threshold``) — what the fusion gets from the CNN;
+  ``detection_margin`` = ``called_centre_acc − false_alarm_negatives`` (a checkpoint metric that
+  rewards finding drones and punishes calling birds and airplanes drones alike).
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ from typing import Any, Literal
 import lightning as L
 import torch
 
-from spikefuse.detect.data import DISTANCE_BINS, DRONE_LABEL
+from spikefuse.detect.data import DISTANCE_BINS, DRONE_LABEL, target_drone_boxes
 from spikefuse.detect.zoo import build_detector, load_detector, save_detector
 
 
@@ -51,25 +55,26 @@ def top_drone_hit(pred: dict[str, torch.Tensor], target: dict[str, torch.Tensor]
 
     Args:
         pred: ``boxes`` (N, 4) xyxy, ``scores``, ``labels`` (the model's frame px).
-        target: ``boxes`` (M, 4) xyxy; optional ``scale`` (x, y) from original-frame px to the
-            model's px.
+        target: ``boxes`` (M, 4) xyxy and ``labels`` (only the drone boxes count); optional
+            ``scale`` (x, y) from original-frame px to the model's px.
         radius_px: hit radius in original-frame px.
 
     Returns:
         ``(score, hit)``: the top drone score (``-inf`` without a drone box) and whether its
-        centre lies within ``radius_px`` of the target's first box centre (``False`` without
-        a drone box or a target box).
+        centre lies within ``radius_px`` of the target's first drone box centre (``False``
+        without a predicted or a true drone box).
     """
     drone = pred["labels"] == DRONE_LABEL
     scores, boxes = pred["scores"][drone], pred["boxes"][drone]
     if scores.numel() == 0:
         return float("-inf"), False
     top = int(scores.argmax())
-    if target["boxes"].shape[0] == 0:
+    true_boxes = target_drone_boxes(target)
+    if true_boxes.shape[0] == 0:
         return float(scores[top]), False
     scale = target.get("scale", torch.ones(2)).to(boxes.device)
     pc = (boxes[top, :2] + boxes[top, 2:]) / 2 / scale
-    tb = target["boxes"][0].to(boxes.device)
+    tb = true_boxes[0].to(boxes.device)
     tc = (tb[:2] + tb[2:]) / 2 / scale
     return float(scores[top]), bool(torch.linalg.vector_norm(pc - tc) <= radius_px)
 
@@ -89,8 +94,8 @@ class DroneFrameMetrics:
 
     def reset(self) -> None:
         self.counts: dict[str, float] = {
-            k: 0.0 for k in ("tp", "fp", "fn", "tn", "hit", "drone_frames", "neg_frames",
-                             "neg_alarms")}
+            k: 0.0 for k in ("tp", "fp", "fn", "tn", "hit", "called_hit", "drone_frames",
+                             "neg_frames", "neg_alarms")}
         for b in DISTANCE_BINS:
             self.counts[f"hit_{b}"] = 0.0
             self.counts[f"drone_frames_{b}"] = 0.0
@@ -101,7 +106,7 @@ class DroneFrameMetrics:
         for p, t in zip(preds, targets, strict=True):
             score, hit = top_drone_hit(p, t, self.centre_radius_px)
             called = score >= self.score_threshold
-            has = t["boxes"].shape[0] > 0
+            has = target_drone_boxes(t).shape[0] > 0
             c["tp" if called and has else "fp" if called else "fn" if has else "tn"] += 1
             if bool(t.get("negative", torch.tensor(False))):
                 c["neg_frames"] += 1
@@ -111,6 +116,7 @@ class DroneFrameMetrics:
             hit = float(hit)
             c["drone_frames"] += 1
             c["hit"] += hit
+            c["called_hit"] += hit * float(called)
             d = int(t.get("distance_bin", torch.tensor(-1)))
             if 0 <= d < len(DISTANCE_BINS):
                 c[f"drone_frames_{DISTANCE_BINS[d]}"] += 1
@@ -129,7 +135,9 @@ class DroneFrameMetrics:
             "recall": ratio(c["tp"], c["tp"] + c["fn"]),
             "false_alarm": ratio(c["fp"], c["fp"] + c["tn"]),
             "false_alarm_negatives": ratio(c["neg_alarms"], c["neg_frames"]),
+            "called_centre_acc": ratio(c["called_hit"], c["drone_frames"]),
         }
+        out["detection_margin"] = out["called_centre_acc"] - out["false_alarm_negatives"]
         for b in DISTANCE_BINS:
             out[f"centre_acc_{b}"] = ratio(c[f"hit_{b}"], c[f"drone_frames_{b}"])
         return out
@@ -171,6 +179,9 @@ class DetectorModule(L.LightningModule):
             :func:`~spikefuse.detect.save_detector` file or a state dict) whose weights start
             the model (read with ``weights_only=True``; the name and classes must match) — to
             go on training with new data settings without resuming the old run's state.
+        init_grow_classes: let ``init_weights`` have fewer classes than ``num_classes`` (a
+            drone detector going on with the distractor classes; see
+            :func:`~spikefuse.detect.zoo.grow_class_rows`).
         train_at_input_size: in training, feed images to the model at their own size (the
             transform still normalizes) instead of rescaling them to ``image_min_size``; use it
             with the data module's random crops so a crop is not blown up to a full frame.
@@ -195,11 +206,13 @@ class DetectorModule(L.LightningModule):
         compute_map: bool = True,
         init_weights: str | None = None,
         train_at_input_size: bool = False,
+        init_grow_classes: bool = False,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
         if init_weights is not None:
             self.model = load_detector(name, init_weights, num_classes=num_classes,
+                                       grow_classes=init_grow_classes,
                                        **self._build_kwargs()).train()
         else:
             self.model = build_detector(name, num_classes=num_classes, **self._build_kwargs())
@@ -245,9 +258,13 @@ class DetectorModule(L.LightningModule):
         preds = self.model(images)
         self.frame_metrics[split].update(preds, targets)
         if split in self.map_metrics:
+            def drone_only(d: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+                keep = d["labels"] == DRONE_LABEL
+                return {k: d[k].detach().cpu()[keep.cpu()] for k in d}
+
             self.map_metrics[split].update(
-                [{k: v.detach().cpu() for k, v in p.items()} for p in preds],
-                [{k: v.cpu() for k, v in t.items()} for t in self._model_targets(targets)])
+                [drone_only(p) for p in preds],
+                [drone_only(t) for t in self._model_targets(targets)])
         return preds
 
     def _eval_epoch_end(self, split: str) -> None:

@@ -215,13 +215,47 @@ def test_real_negatives_and_split(drone_videos):
     assert len(ds) == len(np.arange(0, bird[0].info.labelled_frames, 100))
 
 
+def test_distractor_labels_on_real_negatives(drone_videos):
+    from spikefuse.detect.zoo import DETECTION_CLASSES, DRONE_LABEL
+
+    entries = list_videos(drone_videos)
+    picked = [next(e for e in entries if e.info.object_class == c)
+              for c in ("drone", "airplane", "bird", "helicopter")]
+    plain = DroneFrameDataset(picked, frame_stride=97)
+    labelled = DroneFrameDataset(picked, frame_stride=97, distractor_labels=True)
+    assert len(plain) == len(labelled)
+    boxed = Counter()
+    for i in range(len(labelled)):
+        _, t0 = plain[i]
+        _, t1 = labelled[i]
+        entry = labelled.videos[int(t1["video"])]
+        table = read_drone_label_table(drone_video_paths(entry.root, entry.info).labels)
+        f = int(t1["frame"])
+        if entry.info.is_drone:  # drone frames are the same either way
+            assert torch.equal(t0["boxes"], t1["boxes"]) and torch.equal(t0["labels"], t1["labels"])
+            assert set(t1["labels"].tolist()) <= {DRONE_LABEL}
+            continue
+        assert t0["boxes"].shape == (0, 4) and bool(t1["negative"])
+        if not table.present[f]:
+            assert t1["boxes"].shape == (0, 4)
+            continue
+        x, y, w, h = table.box[f]
+        torch.testing.assert_close(t1["boxes"], torch.tensor([[x, y, x + w, y + h]],
+                                                             dtype=torch.float32))
+        assert t1["labels"].tolist() == [DETECTION_CLASSES.index(entry.info.object_class)]
+        assert not labelled.has_drone(i)
+        boxed[entry.info.object_class] += 1
+    assert set(boxed) == {"airplane", "bird", "helicopter"}
+
+
 def test_random_crop_keeps_object_and_shifts_box():
     from spikefuse.detect.data import random_crop
     rng = np.random.default_rng(0)
     img = torch.arange(3 * 100 * 120, dtype=torch.float32).reshape(3, 100, 120)
     box = np.array([[50.0, 40.0, 70.0, 55.0]])
     for _ in range(50):
-        crop, b = random_crop(img, box, (40, 30), 1.0, rng)
+        crop, b, keep = random_crop(img, box, (40, 30), 1.0, rng)
+        assert keep.tolist() == [True]
         assert crop.shape == (3, 30, 40)
         assert b.shape == (1, 4)
         # the crop's pixel at the shifted box corner is the image's pixel at the box corner
@@ -235,13 +269,15 @@ def test_random_crop_drops_mostly_outside_box_and_pads_small_images():
     from spikefuse.detect.data import random_crop
     rng = np.random.default_rng(1)
     img = torch.ones(3, 20, 20)
-    crop, b = random_crop(img, np.zeros((0, 4)), (32, 24), 0.7, rng)
+    crop, b, keep = random_crop(img, np.zeros((0, 4)), (32, 24), 0.7, rng)
+    assert keep.shape == (0,)
     assert crop.shape == (3, 24, 32) and b.shape == (0, 4)
     assert float(crop[:, 20:, :].abs().sum()) == 0.0  # zero padding below the image
     big = torch.zeros(3, 200, 200)
     seen_empty = seen_box = False
     for _ in range(200):
-        _, b = random_crop(big, np.array([[0.0, 0.0, 20.0, 20.0]]), (50, 50), 0.0, rng)
+        _, b, keep = random_crop(big, np.array([[0.0, 0.0, 20.0, 20.0]]), (50, 50), 0.0, rng)
+        assert keep.tolist() == [len(b) == 1]
         if len(b):
             seen_box = True
             area = np.prod(b[0, 2:] - b[0, :2])

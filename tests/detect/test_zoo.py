@@ -112,3 +112,59 @@ def test_bad_checkpoints(tmp_path):
     torch.save({"a": 1}, tmp_path / "dict.pt")
     with pytest.raises(ValueError, match="no model weights"):
         load_detector("fcos_tiny", tmp_path / "dict.pt")
+
+
+def test_grow_class_rows_hand_cases():
+    from spikefuse.detect.zoo import grow_class_rows
+
+    # anchor-major (FCOS / RetinaNet / SSD heads): row a·C + c; 3 anchors, 2 → 4 classes
+    old = torch.arange(6.0).view(6, 1)
+    new = torch.full((12, 1), -1.0)
+    got = grow_class_rows(old, new, "head.classification_head.cls_logits.weight", 2, 4)
+    assert got.view(-1).tolist() == [0, 1, -1, -1, 2, 3, -1, -1, 4, 5, -1, -1]
+    assert float(new.sum()) == -12.0  # the model's tensor is not written
+    # class-major (Faster R-CNN's box regression): row c·4 + j
+    old = torch.arange(8.0).view(8, 1)
+    got = grow_class_rows(old, torch.full((12, 1), -1.0),
+                          "roi_heads.box_predictor.bbox_pred.weight", 2, 3)
+    assert got.view(-1).tolist() == [*range(8), -1, -1, -1, -1]
+    with pytest.raises(ValueError, match="not a class-head tensor"):
+        grow_class_rows(old, torch.zeros(12, 1), "backbone.conv.weight", 2, 3)
+    with pytest.raises(ValueError, match="do not fit"):
+        grow_class_rows(torch.zeros(7, 1), torch.zeros(12, 1),
+                        "roi_heads.box_predictor.bbox_pred.weight", 2, 3)
+
+
+@pytest.mark.parametrize("name", ["fcos_tiny", "fasterrcnn_squeezenet1_1"])
+def test_load_detector_grows_classes(tmp_path, name):
+    """A drone detector loaded with the distractor classes keeps every weight it had: all
+    tensors equal, the class heads' old rows equal, and (FCOS) the same drone logits."""
+    from spikefuse.detect.zoo import DETECTION_CLASSES
+
+    torch.manual_seed(0)
+    small = build_detector(name, min_size=128, max_size=128).eval()
+    path = save_detector(small, tmp_path / "two.pt", name, min_size=128, max_size=128)
+    with pytest.raises(ValueError, match="do not fit"):
+        load_detector(name, path, num_classes=len(DETECTION_CLASSES))
+    grown = load_detector(name, path, num_classes=len(DETECTION_CLASSES), grow_classes=True)
+    with pytest.raises(ValueError, match="cannot shrink"):
+        load_detector(name, save_detector(grown, tmp_path / "five.pt", name, 5), num_classes=2,
+                      grow_classes=True)
+    old, new = small.state_dict(), grown.state_dict()
+    assert old.keys() == new.keys()
+    changed = [k for k in old if old[k].shape != new[k].shape]
+    assert changed  # the class heads
+    for k in old:
+        if k not in changed:
+            assert torch.equal(old[k], new[k]), k
+        elif "bbox_pred" in k:
+            assert torch.equal(new[k][:old[k].shape[0]], old[k])
+        else:
+            assert torch.equal(new[k][:2], old[k]), k
+    if name == "fcos_tiny":
+        images = torch.rand(1, 3, 128, 128)
+        with torch.no_grad():
+            a = small.head(list(small.backbone(images).values()))["cls_logits"]
+            b = grown.head(list(grown.backbone(images).values()))["cls_logits"]
+        assert b.shape[-1] == len(DETECTION_CLASSES)
+        torch.testing.assert_close(b[..., :2], a, rtol=1e-5, atol=1e-4)  # conv blocking differs

@@ -45,6 +45,8 @@ def test_frame_metrics():
     assert out["recall"] == pytest.approx(2 / 4)
     assert out["false_alarm"] == pytest.approx(1 / 2)
     assert out["false_alarm_negatives"] == pytest.approx(1 / 2)
+    assert out["called_centre_acc"] == pytest.approx(1 / 4)  # frame 0 only
+    assert out["detection_margin"] == pytest.approx(1 / 4 - 1 / 2)
     m.reset()
     assert torch.isnan(torch.tensor(m.compute()["centre_acc"]))
 
@@ -142,3 +144,51 @@ def test_top_drone_hit_hand_cases():
     assert top_drone_hit(pred, {**far, "scale": torch.tensor([8.0, 8.0])}, 50.0)[1] is True
     none = {"boxes": torch.zeros(0, 4), "scores": torch.zeros(0), "labels": torch.zeros(0)}
     assert top_drone_hit(none, near, 50.0) == (float("-inf"), False)
+
+
+def test_distractor_boxes_are_not_drones():
+    """A bird or airplane box in a target (``distractor_labels``) is a no-drone frame for every
+    metric, and a drone box next to it is still found."""
+    from spikefuse.lit.detector import top_drone_hit
+
+    bird = {"boxes": torch.tensor([[10.0, 10.0, 20.0, 20.0]]), "labels": torch.tensor([3]),
+            "negative": torch.tensor(True)}
+    both = {"boxes": torch.tensor([[10.0, 10.0, 20.0, 20.0], [200.0, 200.0, 220.0, 220.0]]),
+            "labels": torch.tensor([2, 1])}
+    on_bird = _pred([10, 10, 20, 20], 0.9)
+    assert top_drone_hit(on_bird, bird, 50.0) == (pytest.approx(0.9), False)
+    assert top_drone_hit(_pred([205, 205, 215, 215], 0.6), both, 50.0)[1] is True
+    assert top_drone_hit(on_bird, both, 50.0)[1] is False
+    m = DroneFrameMetrics(score_threshold=0.5)
+    m.update([on_bird, _pred([10, 10, 20, 20], 0.9, label=3)], [bird, bird])
+    out = m.compute()
+    assert out["false_alarm_negatives"] == pytest.approx(1 / 2)  # only the drone-labelled call
+    assert out["false_alarm"] == pytest.approx(1 / 2) and torch.isnan(
+        torch.tensor(out["centre_acc"]))
+
+
+def test_fit_with_distractor_classes_grown_from_a_drone_detector(tmp_path):
+    """The distractor-class recipe end to end on the tiny layout: a 2-class export starts a
+    5-class module, which trains on bird/airplane boxes and exports a 5-class detector."""
+    from spikefuse.detect.zoo import DETECTION_CLASSES
+
+    L.seed_everything(0)
+    two = DetectorModule(name="fcos_tiny", image_min_size=96, image_max_size=128,
+                         compute_map=False)
+    path = two.export_detector(tmp_path / "two.pt")
+    dm = DroneVideoDataModule(root=str(make_tiny_layout(tmp_path / "tiny")), batch_size=4,
+                              val_fraction=0.5, frame_stride=1, resize=(128, 96),
+                              distractor_labels=True)
+    dm.setup("fit")
+    labels = {int(c) for split in ("train", "val") for i in range(len(dm.datasets[split]))
+              for c in dm.datasets[split][i][1]["labels"]}
+    assert labels == {1, 2, 3}  # drone, airplane, bird
+    five = DetectorModule(name="fcos_tiny", num_classes=len(DETECTION_CLASSES),
+                          image_min_size=96, image_max_size=128, lr=0.005, warmup_steps=1,
+                          init_weights=str(path), init_grow_classes=True)
+    trainer = _trainer(tmp_path, max_epochs=1, limit_train_batches=2, limit_val_batches=2,
+                       num_sanity_val_steps=0)
+    trainer.fit(five, datamodule=dm)
+    assert "val/false_alarm_negatives" in trainer.logged_metrics
+    again = load_detector(None, five.export_detector(tmp_path / "five.pt"))
+    assert again.head.classification_head.num_classes == len(DETECTION_CLASSES)
