@@ -73,6 +73,7 @@ typedef struct {
     int32_t anchor_follows_snn;
     int32_t inconsistent_output_anchor; /* 1: "anchor", 0: "none" */
     int32_t miss_drops_anchor;
+    int32_t miss_resets_suspicion;
     int64_t anchor_max_age_us;  /* < 0: never (None) */
 } sf_fusion_config_t;
 

@@ -59,9 +59,12 @@ SF_CNN:
                 st.anchor_y = r.y;
                 st.anchor_t_us = r.frame_t_us;
                 st.anchor_area_px2 = r.has_box ? sf_max0(r.x1 - r.x0) * sf_max0(r.y1 - r.y0) : 0.0;
-            } else if (cfg->miss_drops_anchor) {
-                st.has_anchor = 0;
-                st.anchor_area_px2 = 0.0;
+            } else {
+                if (cfg->miss_resets_suspicion) st.suspicion = 0;
+                if (cfg->miss_drops_anchor) {
+                    st.has_anchor = 0;
+                    st.anchor_area_px2 = 0.0;
+                }
             }
         }
     }

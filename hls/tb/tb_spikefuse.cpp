@@ -280,6 +280,7 @@ void run_fusion(Tokens &t, Report &rep) {
         cfg.anchor_follows_snn = (int32_t)t.integer();
         cfg.inconsistent_output_anchor = (int32_t)t.integer();
         cfg.miss_drops_anchor = (int32_t)t.integer();
+        cfg.miss_resets_suspicion = (int32_t)t.integer();
         cfg.anchor_max_age_us = t.integer();
         sf_fusion_state_t state;
         sf_fusion_init(&state);

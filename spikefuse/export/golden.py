@@ -469,7 +469,8 @@ def fusion_config_line(config: FusionConfig) -> str:
         str(int(config.suspicion_threshold)), _opt(config.suspicion_max),
         str(int(config.suspicion_with_anchor)), str(int(config.consistent_output == "snn")),
         str(int(config.anchor_follows_snn)), str(int(config.inconsistent_output == "anchor")),
-        str(int(config.miss_drops_anchor)), _opt(config.anchor_max_age_us)])
+        str(int(config.miss_drops_anchor)), str(int(config.miss_resets_suspicion)),
+        _opt(config.anchor_max_age_us)])
 
 
 def _xy(p) -> str:
@@ -528,7 +529,7 @@ def default_fusion_sequences(seed: int = 0, n_steps: int = 300,
                              ) -> list[tuple[FusionConfig, list[FusionStep]]]:
     """Random sequences under several :class:`FusionConfig` variants (default; pseudo-code
     output; no output when inconsistent; anchor ageing; no cap; misses keep the anchor;
-    suspicion frozen while anchored).
+    suspicion frozen while anchored; misses reset the suspicion).
 
     Returns:
         ``(config, steps)`` pairs.
@@ -540,6 +541,7 @@ def default_fusion_sequences(seed: int = 0, n_steps: int = 300,
                      suspicion_threshold=2, suspicion_max=None),
         FusionConfig(miss_drops_anchor=False, suspicion_with_anchor=False,
                      anchor_radius_px=45.5, suspicion_threshold=0, suspicion_max=3),
+        FusionConfig(miss_resets_suspicion=True, suspicion_threshold=1, suspicion_max=4),
     ]
     return [(c, random_fusion_steps(n_steps, seed + i, sensor_size))
             for i, c in enumerate(configs)]

@@ -10,7 +10,8 @@ One step, in this order:
 
 1. **CNN results.** Each CNN result that became available since the previous step (oldest
    first) updates the anchor: a detection sets it to the box centre and records the box area;
-   a run that found no drone drops it (``miss_drops_anchor``).
+   a run that found no drone drops it (``miss_drops_anchor``) and, with
+   ``miss_resets_suspicion``, sets the suspicion to zero.
 2. **Anchor age.** An anchor older than ``anchor_max_age_us`` (from the frame it came from, or
    from the last SNN output that moved it) is dropped; ``None`` keeps it forever.
 3. **Suspicion** (the paper's temporal-consistency check). If the SNN found activity and the
@@ -79,6 +80,11 @@ class FusionConfig:
         inconsistent_output: ``"anchor"``: with an anchor, an inconsistent or missing SNN
             output is replaced by the anchor; ``"none"``: no fused output then.
         miss_drops_anchor: a CNN run that finds no drone drops the anchor.
+        miss_resets_suspicion: a CNN run that finds no drone also sets the suspicion to zero
+            (the paper's Fig. 4D: "CNN detections also verify that the prey is not present …
+            This causes the suspicion score to stay at zero"); the SNN must then build it up
+            again before it alone is the fused output. Off: a miss leaves the suspicion alone
+            (the pseudo-code).
         anchor_max_age_us: drop an anchor not refreshed (by a CNN detection or, with
             ``anchor_follows_snn``, a consistent SNN output) for this long, µs; ``None``: never.
 
@@ -96,6 +102,7 @@ class FusionConfig:
     anchor_follows_snn: bool = True
     inconsistent_output: Literal["anchor", "none"] = "anchor"
     miss_drops_anchor: bool = True
+    miss_resets_suspicion: bool = False
     anchor_max_age_us: int | None = None
 
     def __post_init__(self) -> None:
@@ -203,6 +210,8 @@ def apply_cnn_result(state: FusionState, result: CnnResult, config: FusionConfig
     if result.found:
         return replace(state, anchor=(float(result.position[0]), float(result.position[1])),
                        anchor_t_us=int(result.frame_t_us), anchor_area_px2=result.box_area_px2)
+    if config.miss_resets_suspicion:
+        state = replace(state, suspicion=0)
     if config.miss_drops_anchor:
         return replace(state, anchor=None, anchor_area_px2=0.0)
     return state

@@ -59,7 +59,7 @@ def test_hard_coded_bit_exact_on_random_synthetic_and_sim(hard_coded):
     assert s["golden_sim.txt"]["events"] > 5000 and s["golden_sim.txt"]["with_depth"] == 8
     assert len(s["golden_random.txt"]["kv_bins"]) >= 6
     assert n >= 3 * 8 * 48 * 64
-    assert "1200 steps" in proc.stdout  # the default fusion sequences
+    assert "1500 steps" in proc.stdout  # the default fusion sequences
 
 
 def test_quantized_learned_bit_exact(gxx, tmp_path):
@@ -167,7 +167,7 @@ def test_hand_fusion_sequence_python_and_csim(gxx, hard_coded, tmp_path):
     ex, binary, _ = hard_coded
     path = tmp_path / "golden_fusion_hand.txt"
     summary = write_fusion_vectors(path, [(cfg, steps)] + default_fusion_sequences(7, 200))
-    assert summary["steps"] == len(steps) + 4 * 200
+    assert summary["steps"] == len(steps) + 5 * 200
     proc = run_csim(binary, [path])
     _passed(proc)
     # a wrong expectation is caught

@@ -106,6 +106,24 @@ def test_cnn_miss_drops_the_anchor_unless_configured():
     assert keep.state.anchor == (100.0, 100.0)
 
 
+def test_cnn_miss_resets_the_suspicion_when_configured():
+    """Suspicion 3 > threshold 2 releases the SNN; a CNN miss then sends it back to 0 (+1 for
+    this epoch's consistent output), so the SNN needs two more epochs and asks again."""
+    runs = {}
+    for reset in (False, True):
+        tr = FusionTracker(FusionConfig(suspicion_threshold=2, miss_resets_suspicion=reset))
+        outs = [tr.step(True, (10.0, 10.0), t) for t in range(4)]
+        assert [o.suspicion for o in outs] == [0, 1, 2, 3] and outs[3].found
+        outs += [tr.step(True, (11.0, 10.0), 4, [MISS])]
+        outs += [tr.step(True, (11.0, 11.0), t) for t in (5, 6)]
+        runs[reset] = outs[4:]
+    assert [(o.suspicion, o.found, o.request_cnn) for o in runs[False]] == [
+        (4, True, False), (5, True, False), (6, True, False)]
+    assert [(o.suspicion, o.found, o.request_cnn) for o in runs[True]] == [
+        (1, False, False), (2, False, False), (3, True, True)]
+    assert all(o.source == SOURCE_SNN for o in runs[True] if o.found)
+
+
 def test_results_apply_in_order_and_anchor_ages_out():
     tr = FusionTracker(FusionConfig(anchor_max_age_us=1000, anchor_follows_snn=False))
     tr.step(False, (0.0, 0.0), 100, [MISS, _hit(50.0, 60.0, t=100, area=400.0)])
