@@ -63,8 +63,9 @@ class FusionConfig:
         anchor_radius_px: an SNN output within this distance (px, inclusive) of the anchor is
             consistent with the CNN. The default is the authors' 122 px (at 640×480), for
             both radii. Measured with ``configs/dse/fusion_videos.yaml`` (8 held-out real drone
-            videos, static camera, shipped detector): fused accuracy 0.918 at 122 px, 0.877 at
-            40, 0.816 at 20 (CNN-only 0.932; SNN radius 40 px). Where the SNN is less accurate
+            videos, static camera, shipped detector, SNN radius 40 px, 2026-12-17): 122 and
+            40 px within 0.2–1.7 points of each other, neither better at every CNN latency
+            (README). Where the SNN is less accurate
             than the metric's radius, a radius below it is better: on a 3 s simulated
             sparse-forest sequence at 320×240 (default filter: 4 % of SNN outputs within
             50 px) with an exact CNN at 63 ms, fused accuracy 0.97 at 40 px and 0.06 at
