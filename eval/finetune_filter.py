@@ -107,11 +107,21 @@ def base_config(size: tuple[int, int]):
     return FilterConfig(height=size[1], width=size[0], velocity_step_px=0.05, hist_bin=10)
 
 
-class _KeepBest(L.Callback):
-    """Keeps the filter state with the best validation F1 (the validation before training
-    included, so the start competes)."""
+def f_beta(accuracy: float, hit_rate: float, beta: float) -> float:
+    """The F-beta score of accuracy (precision) and hit rate (recall); ``beta < 1`` weighs
+    accuracy more. NaN inputs or both zero give 0."""
+    if not (accuracy == accuracy and hit_rate == hit_rate) or accuracy + hit_rate == 0:
+        return 0.0
+    b2 = beta * beta
+    return (1 + b2) * accuracy * hit_rate / (b2 * accuracy + hit_rate)
 
-    def __init__(self) -> None:
+
+class _KeepBest(L.Callback):
+    """Keeps the filter state with the best validation F-beta of accuracy and hit rate
+    (``beta`` 1: F1; the validation before training included, so the start competes)."""
+
+    def __init__(self, beta: float = 1.0) -> None:
+        self.beta = float(beta)
         self.best: tuple[float, int, dict] | None = None
         self.history: list[tuple[int, dict]] = []
 
@@ -119,18 +129,19 @@ class _KeepBest(L.Callback):
         m = {k[4:]: float(v) for k, v in trainer.callback_metrics.items()
              if k.startswith("val/")}
         self.history.append((int(trainer.global_step), m))
-        f1 = m.get("f1", float("nan"))
-        f1 = -1.0 if f1 != f1 else f1
-        if self.best is None or f1 > self.best[0]:
+        score = f_beta(m.get("accuracy", float("nan")), m.get("hit_rate", float("nan")),
+                       self.beta)
+        if self.best is None or score > self.best[0]:
             state = {k: v.detach().clone() for k, v in module.filter.state_dict().items()}
-            self.best = (f1, int(trainer.global_step), state)
+            self.best = (score, int(trainer.global_step), state)
 
 
 def finetune(train: list[Path], val: list[Path], init_cfg, steps: int, batch_size: int,
-             lr: float, seed: int, workers: int = 1, val_every: int = 50, **module_kwargs):
+             lr: float, seed: int, workers: int = 1, val_every: int = 50,
+             select_beta: float = 1.0, **module_kwargs):
     """Fine-tunes a FilterModule started from ``init_cfg`` on ``train`` for ``steps`` steps,
     validating on ``val`` before training and every ``val_every`` steps, and keeps the state
-    with the best validation F1.
+    with the best validation F-beta (``select_beta``; 1 = F1) of accuracy and hit rate.
 
     Returns:
         ``(module with the best state, {"seconds", "best_step", "history"})``.
@@ -144,7 +155,7 @@ def finetune(train: list[Path], val: list[Path], init_cfg, steps: int, batch_siz
                              chunk_epochs=16, shuffle_buffer=128, seed=seed)
     module = FilterModule(height=init_cfg.height, width=init_cfg.width,
                           init_config=init_cfg.to_dict(), lr=lr, **module_kwargs)
-    keep = _KeepBest()
+    keep = _KeepBest(select_beta)
     trainer = L.Trainer(accelerator="cpu", devices=1, max_steps=steps, max_epochs=-1,
                         val_check_interval=val_every, check_val_every_n_epoch=None,
                         logger=False, enable_checkpointing=False, enable_progress_bar=False,
@@ -180,7 +191,7 @@ def compare(out: Path, world: str, noise: float, args) -> list[dict]:
     cal = calibrate(free, base, quantile=0.99)
     cal_s = time.perf_counter() - t0
     module, ft = finetune(train + free, val, cal, args.steps, args.batch_size, args.lr,
-                          args.seed, args.workers, args.val_every)
+                          args.seed, args.workers, args.val_every, args.select_beta)
     filters = {"hard-coded": EgoMotionFilter(base), "calibrated": EgoMotionFilter(cal),
                "fine-tuned": module.filter}
     rows = []
@@ -230,6 +241,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--val-every", type=int, default=50,
                    help="validate (and keep the best by F1) every N steps (50)")
     p.add_argument("--seed", type=int, default=0, help="fine-tuning seed (0)")
+    p.add_argument("--select-beta", type=float, default=1.0,
+                   help="keep the state with the best validation F-beta of accuracy and hit "
+                        "rate (1 = F1; < 1 weighs accuracy more)")
     p.add_argument("--workers", type=int, default=1, help="data loader workers (1)")
     p.add_argument("--radius", type=float, default=50.0, help="accuracy radius px (50)")
     p.add_argument("--threads", type=int, default=None, help="torch threads")

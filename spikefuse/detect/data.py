@@ -11,9 +11,10 @@ A root holds ``index.csv``, ``videos/<name>.mp4`` and ``labels/<name>.csv`` (the
   (airplane, bird, helicopter) are **negatives**: their CSV boxes are the distractor objects,
   never drones, so their frames have no box — or, with ``distractor_labels``, the object's box
   with its class's index in :data:`~spikefuse.detect.zoo.DETECTION_CLASSES` (2–4), for a
-  detector with that many classes that learns what is *not* a drone. A target also carries ``scale`` (``(2,)``, returned
-  px per original px in x and y), ``video`` (the dataset's video index), ``frame`` (the video
-  frame), ``negative`` (a video of another class) and ``distance_bin`` (index into
+  detector with that many classes that learns what is *not* a drone (one box per frame, so the
+  crop keeps its label). A target also carries ``scale`` (``(2,)``, returned px per original
+  px in x and y), ``video`` (the dataset's video index), ``frame`` (the video frame),
+  ``negative`` (a video of another class) and ``distance_bin`` (index into
   :data:`DISTANCE_BINS`, −1 when unknown), for the metrics; the detector sees only boxes and
   labels.
 - **Frames.** Only labelled frames (``< labelled_frames``) are used, every ``frame_stride``-th
@@ -215,7 +216,7 @@ def target_drone_boxes(target: dict[str, torch.Tensor]) -> torch.Tensor:
 
 def random_crop(img: torch.Tensor, boxes: np.ndarray, size: tuple[int, int],
                 object_prob: float, rng: np.random.Generator,
-                focus: np.ndarray | None = None) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
+                focus: np.ndarray | None = None) -> tuple[torch.Tensor, np.ndarray]:
     """A random ``size = (width, height)`` crop of an image and its boxes.
 
     Args:
@@ -229,9 +230,8 @@ def random_crop(img: torch.Tensor, boxes: np.ndarray, size: tuple[int, int],
             (For a no-drone frame, the labelled bird or airplane: a hard negative.)
 
     Returns:
-        The crop ``(C, height, width)``, its boxes (shifted, clipped, and dropped when less
-        than half of a box's area stays inside) and which input boxes were kept (``(N,)``
-        bool).
+        The crop ``(C, height, width)`` and its boxes, shifted, clipped, and dropped when less
+        than half of a box's area stays inside.
     """
     cw, ch = size
     _, h, w = img.shape
@@ -252,13 +252,12 @@ def random_crop(img: torch.Tensor, boxes: np.ndarray, size: tuple[int, int],
                 y0 = int(rng.integers(lo_y, hi_y + 1))
     crop = img[:, y0:y0 + ch, x0:x0 + cw]
     if not len(boxes):
-        return crop, boxes, np.zeros(0, dtype=bool)
+        return crop, boxes
     shifted = boxes - np.array([x0, y0, x0, y0], dtype=float)
     clipped = np.clip(shifted, 0, [cw, ch, cw, ch])
     area = np.prod(np.maximum(shifted[:, 2:] - shifted[:, :2], 1e-9), axis=1)
-    inside = np.prod(np.maximum(clipped[:, 2:] - clipped[:, :2], 0), axis=1)
-    keep = inside >= 0.5 * area
-    return crop, clipped[keep], keep
+    kept = np.prod(np.maximum(clipped[:, 2:] - clipped[:, :2], 0), axis=1)
+    return crop, clipped[kept >= 0.5 * area]
 
 
 class DroneFrameDataset(Dataset):
@@ -372,8 +371,8 @@ class DroneFrameDataset(Dataset):
             self._paths.append(paths.video)
             self._boxes.append(xyxy)
             self._objects.append(objects)
-            self._object_labels.append(DETECTION_CLASSES.index(object_class) if negative
-                                       else DRONE_LABEL)
+            self._object_labels.append(DETECTION_CLASSES.index(object_class)
+                                       if negative and self.distractor_labels else DRONE_LABEL)
             items += [(v, int(f)) for f in frames]
         self.items = np.asarray(items, dtype=np.int64).reshape(-1, 2)
         self._open: OrderedDict[int, VideoFrames] = OrderedDict()
@@ -444,8 +443,8 @@ class DroneFrameDataset(Dataset):
             b = rng.uniform(-self.brightness, self.brightness)
             img = ((img - img.mean()) * c + img.mean() + b).clamp_(0.0, 1.0)
             if self.crop_size is not None:
-                img, boxes, _ = random_crop(img, boxes, self.crop_size, self.crop_object_prob,
-                                            rng, focus=focus)
+                img, boxes = random_crop(img, boxes, self.crop_size, self.crop_object_prob, rng,
+                                         focus=focus)
         h, w = img.shape[-2:]
         if len(boxes):
             boxes = np.clip(boxes, 0, [w, h, w, h])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -248,14 +249,28 @@ def test_distractor_labels_on_real_negatives(drone_videos):
     assert set(boxed) == {"airplane", "bird", "helicopter"}
 
 
+def test_distractor_labels_survive_the_random_crop(tmp_path):
+    from tests.detect import make_tiny_layout
+
+    root = make_tiny_layout(tmp_path / "tiny")
+    ds = DroneFrameDataset(list_videos(root, ["bird", "airplane"]), distractor_labels=True,
+                           augment=True, crop_size=(48, 40), crop_object_prob=1.0)
+    labels = Counter(tuple(ds[i][1]["labels"].tolist()) for i in range(len(ds)))
+    assert labels[(2,)] > 0 and labels[(3,)] > 0 and set(labels) <= {(2,), (3,), ()}
+    bird = list_videos(root, ["bird"])[0]
+    kite = replace(bird, info=replace(bird.info, object_class="kite"))
+    DroneFrameDataset([kite])  # without distractor labels any other class is a negative
+    with pytest.raises(ValueError, match="'kite' has no distractor label"):
+        DroneFrameDataset([kite], distractor_labels=True)
+
+
 def test_random_crop_keeps_object_and_shifts_box():
     from spikefuse.detect.data import random_crop
     rng = np.random.default_rng(0)
     img = torch.arange(3 * 100 * 120, dtype=torch.float32).reshape(3, 100, 120)
     box = np.array([[50.0, 40.0, 70.0, 55.0]])
     for _ in range(50):
-        crop, b, keep = random_crop(img, box, (40, 30), 1.0, rng)
-        assert keep.tolist() == [True]
+        crop, b = random_crop(img, box, (40, 30), 1.0, rng)
         assert crop.shape == (3, 30, 40)
         assert b.shape == (1, 4)
         # the crop's pixel at the shifted box corner is the image's pixel at the box corner
@@ -269,15 +284,13 @@ def test_random_crop_drops_mostly_outside_box_and_pads_small_images():
     from spikefuse.detect.data import random_crop
     rng = np.random.default_rng(1)
     img = torch.ones(3, 20, 20)
-    crop, b, keep = random_crop(img, np.zeros((0, 4)), (32, 24), 0.7, rng)
-    assert keep.shape == (0,)
+    crop, b = random_crop(img, np.zeros((0, 4)), (32, 24), 0.7, rng)
     assert crop.shape == (3, 24, 32) and b.shape == (0, 4)
     assert float(crop[:, 20:, :].abs().sum()) == 0.0  # zero padding below the image
     big = torch.zeros(3, 200, 200)
     seen_empty = seen_box = False
     for _ in range(200):
-        _, b, keep = random_crop(big, np.array([[0.0, 0.0, 20.0, 20.0]]), (50, 50), 0.0, rng)
-        assert keep.tolist() == [len(b) == 1]
+        _, b = random_crop(big, np.array([[0.0, 0.0, 20.0, 20.0]]), (50, 50), 0.0, rng)
         if len(b):
             seen_box = True
             area = np.prod(b[0, 2:] - b[0, :2])
