@@ -191,7 +191,8 @@ def compare(out: Path, world: str, noise: float, args) -> list[dict]:
     cal = calibrate(free, base, quantile=0.99)
     cal_s = time.perf_counter() - t0
     module, ft = finetune(train + free, val, cal, args.steps, args.batch_size, args.lr,
-                          args.seed, args.workers, args.val_every, args.select_beta)
+                          args.seed, args.workers, args.val_every, args.select_beta,
+                          silence_weight=args.silence_weight)
     filters = {"hard-coded": EgoMotionFilter(base), "calibrated": EgoMotionFilter(cal),
                "fine-tuned": module.filter}
     rows = []
@@ -241,6 +242,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--val-every", type=int, default=50,
                    help="validate (and keep the best by F1) every N steps (50)")
     p.add_argument("--seed", type=int, default=0, help="fine-tuning seed (0)")
+    p.add_argument("--silence-weight", type=float, default=1.0,
+                   help="FilterModule's silence_weight: the loss on epochs without the prey (1)")
     p.add_argument("--select-beta", type=float, default=1.0,
                    help="keep the state with the best validation F-beta of accuracy and hit "
                         "rate (1 = F1; < 1 weighs accuracy more)")
