@@ -292,8 +292,9 @@ class SpikeFuseModule(L.LightningModule):
                                              filter_dtype)
         kwargs = self._detector_kwargs()
         if detector_checkpoint is not None:
+            # load_detector returns eval mode, and Lightning keeps a submodule's mode in fit
             self.detector = load_detector(detector_name, detector_checkpoint, num_classes,
-                                          **kwargs)
+                                          **kwargs).train()
         else:
             self.detector = build_detector(detector_name, num_classes=num_classes, **kwargs)
         if not train_detector:

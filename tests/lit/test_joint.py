@@ -89,6 +89,26 @@ def test_both_parts_train_and_the_fused_pipeline_validates(sim_recordings, tmp_p
     assert float(logged["val/cnn_runs"]) >= 1
 
 
+def test_a_detector_checkpoint_starts_the_detector_and_it_trains(sim_recordings, tmp_path):
+    """``detector_checkpoint`` loads the weights and the detector then trains (load_detector
+    hands back eval mode, which Lightning would keep through fit)."""
+    from spikefuse.detect.zoo import build_detector, save_detector
+
+    torch.manual_seed(0)
+    kwargs = {"min_size": 120, "max_size": 160, **DETECTOR["detector_kwargs"]}
+    path = save_detector(build_detector("fcos_tiny", **kwargs), tmp_path / "det.pt",
+                         "fcos_tiny", **kwargs)
+    module = SpikeFuseModule(detector_checkpoint=str(path), frames_per_step=2, **FILTER,
+                             **DETECTOR)
+    loaded = {k: v.clone() for k, v in module.detector.state_dict().items()}
+    assert module.detector.training
+    trainer = _trainer(tmp_path, max_epochs=1, limit_train_batches=2, limit_val_batches=2)
+    trainer.fit(module, datamodule=_dm(sim_recordings))
+    assert torch.isfinite(torch.tensor(float(trainer.logged_metrics["train/detector_loss"])))
+    assert any(not torch.equal(v, module.detector.state_dict()[k])
+               for k, v in loaded.items() if v.is_floating_point())
+
+
 def test_fused_validation_is_algorithm_2_on_the_filter_outputs(sim_recordings, tmp_path):
     """A CNN that never reports a drone (score threshold above 1) leaves Algorithm 2 to the
     SNN alone: the module's fused metrics equal a FusionTracker run by hand on the filter's
