@@ -46,13 +46,13 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
+from spikefuse.detect.zoo import DETECTION_CLASSES, DRONE_LABEL
 from spikefuse.events.labels import (
     DroneVideoInfo,
     drone_video_paths,
     read_drone_index,
     read_drone_label_table,
 )
-from spikefuse.detect.zoo import DETECTION_CLASSES, DRONE_LABEL
 from spikefuse.events.video import VideoFrames
 
 DISTANCE_BINS = ("close", "medium", "distant")

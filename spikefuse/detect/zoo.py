@@ -4,9 +4,9 @@ Every model is a plain :class:`torch.nn.Module` of a torchvision detection class
 RetinaNet, FCOS, SSD) with ``num_classes`` outputs, class 0 being the background and class 1 the
 drone (:data:`DRONE_LABEL`); a detector trained with the distractor classes has
 ``len(DETECTION_CLASSES)`` classes, 2–4 being the airplane, bird and helicopter that a drone
-detector must not call a drone (:data:`DETECTION_CLASSES`). Weights are never downloaded: the builders are called with ``weights=None,
-weights_backbone=None``, so a model starts from torchvision's random initialisation until a local
-checkpoint is loaded (:func:`load_detector`).
+detector must not call a drone (:data:`DETECTION_CLASSES`). Weights are never downloaded: the
+builders are called with ``weights=None, weights_backbone=None``, so a model starts from
+torchvision's random initialisation until a local checkpoint is loaded (:func:`load_detector`).
 
 Models (:data:`DETECTOR_NAMES`):
 

@@ -2,8 +2,9 @@
 
 Metrics, logged under ``val/`` (and ``test/``) once per epoch:
 
-- ``map_50``: COCO mAP at IoU 0.5 of the drone class (torchmetrics ``MeanAveragePrecision(iou_thresholds=[0.5])``,
-  with pycocotools or faster_coco_eval as its backend). When torchmetrics or a backend is
+- ``map_50``: COCO mAP at IoU 0.5 of the drone class (torchmetrics
+  ``MeanAveragePrecision(iou_thresholds=[0.5])``, with pycocotools or faster_coco_eval as its
+  backend). When torchmetrics or a backend is
   missing it is not computed; :data:`MAP_UNAVAILABLE` says why and the module warns once.
 - ``centre_acc``: on frames with a drone, the fraction where the top-scoring drone box's centre
   is within ``centre_radius_px`` (default 50) of the true box centre, in the original frame's
