@@ -19,9 +19,13 @@ import csv
 import math
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from spikefuse.cli.filter_cmd import add_filter_config_arguments, build_config
 from spikefuse.cli.outputs import check_output, mp4_writer, staged_outputs
+
+if TYPE_CHECKING:
+    from spikefuse.fusion import FusionConfig
 
 HELP = "localize with SNN, CNN and their fusion on one latency-true clock; table, CSV, video"
 
@@ -50,6 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="SNN–CNN consistency radius (default: the FusionConfig default)")
     parser.add_argument("--snn-radius-px", type=float, default=None,
                         help="SNN–SNN consistency radius (default: the FusionConfig default)")
+    parser.add_argument("--miss-resets-suspicion", action="store_true",
+                        help="a CNN run that finds no drone sets the suspicion to 0 "
+                             "(FusionConfig.miss_resets_suspicion; the real-video setting)")
     parser.add_argument("--radius-px", type=float, default=50.0, help="accuracy radius (50)")
     parser.add_argument("--event-mode", choices=("dvs", "diff"), default="dvs",
                         help="video input: DVS emulation or frame differencing (dvs)")
@@ -61,6 +68,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="annotated video (default: <input name>.track.mp4 here)")
     parser.add_argument("--no-video", action="store_true", help="skip the annotated video")
     parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+
+
+def fusion_config(args: argparse.Namespace) -> FusionConfig:
+    """Algorithm 2's settings from the command line (FusionConfig defaults where not given)."""
+    from spikefuse.fusion import FusionConfig
+
+    kwargs = {k: getattr(args, k) for k in ("anchor_radius_px", "snn_radius_px")
+              if getattr(args, k) is not None}
+    return FusionConfig(**kwargs, miss_resets_suspicion=bool(args.miss_resets_suspicion))
 
 
 def _open_input(args: argparse.Namespace):
@@ -144,7 +160,7 @@ def _annotated_frames(rec, result, fps: float):
 
 def run(args: argparse.Namespace) -> int:
     from spikefuse.detect.infer import FrameDetector
-    from spikefuse.fusion import CnnSchedule, FusionConfig
+    from spikefuse.fusion import CnnSchedule
     from spikefuse.fusion.track import track_recording
 
     src = Path(args.input)
@@ -169,9 +185,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--max-frames must be ≥ 1")
 
     detector = FrameDetector.from_checkpoint(args.detector, args.score_threshold)
-    fusion_kwargs = {k: getattr(args, k) for k in ("anchor_radius_px", "snn_radius_px")
-                     if getattr(args, k) is not None}
-    fusion = FusionConfig(**fusion_kwargs)
+    fusion = fusion_config(args)
     start = time.perf_counter()
     with _open_input(args) as rec:
         if rec.frames is None:

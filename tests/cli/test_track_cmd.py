@@ -79,6 +79,17 @@ def _run(argv: list[str]) -> int:
     return track_cmd.run(parser.parse_args(argv))
 
 
+def test_fusion_settings_from_the_command_line():
+    from spikefuse.fusion import FusionConfig
+
+    parser = argparse.ArgumentParser()
+    track_cmd.add_arguments(parser)
+    assert track_cmd.fusion_config(parser.parse_args(["x.mp4"])) == FusionConfig()
+    got = track_cmd.fusion_config(parser.parse_args(
+        ["x.mp4", "--miss-resets-suspicion", "--anchor-radius-px", "40"]))
+    assert got == FusionConfig(anchor_radius_px=40.0, miss_resets_suspicion=True)
+
+
 def test_track_refuses_bad_options(tmp_path, labelled_video, checkpoint, capsys):
     with pytest.raises(ValueError, match="cnn-latency-ms"):
         _run([str(labelled_video), "--detector", str(checkpoint),
