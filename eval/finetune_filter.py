@@ -107,15 +107,6 @@ def base_config(size: tuple[int, int]):
     return FilterConfig(height=size[1], width=size[0], velocity_step_px=0.05, hist_bin=10)
 
 
-def f_beta(accuracy: float, hit_rate: float, beta: float) -> float:
-    """The F-beta score of accuracy (precision) and hit rate (recall); ``beta < 1`` weighs
-    accuracy more. NaN inputs or both zero give 0."""
-    if not (accuracy == accuracy and hit_rate == hit_rate) or accuracy + hit_rate == 0:
-        return 0.0
-    b2 = beta * beta
-    return (1 + b2) * accuracy * hit_rate / (b2 * accuracy + hit_rate)
-
-
 class _KeepBest(L.Callback):
     """Keeps the filter state with the best validation F-beta of accuracy and hit rate
     (``beta`` 1: F1; the validation before training included, so the start competes)."""
@@ -129,8 +120,11 @@ class _KeepBest(L.Callback):
         m = {k[4:]: float(v) for k, v in trainer.callback_metrics.items()
              if k.startswith("val/")}
         self.history.append((int(trainer.global_step), m))
+        from spikefuse.metrics import f_beta
+
         score = f_beta(m.get("accuracy", float("nan")), m.get("hit_rate", float("nan")),
                        self.beta)
+        score = -1.0 if score != score else score
         if self.best is None or score > self.best[0]:
             state = {k: v.detach().clone() for k, v in module.filter.state_dict().items()}
             self.best = (score, int(trainer.global_step), state)

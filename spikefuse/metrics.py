@@ -164,6 +164,27 @@ def tracking_accuracy(
     return float(hit.mean())
 
 
+def f_beta(accuracy: float, hit_rate: float, beta: float = 1.0) -> float:
+    """The F-beta score of accuracy (outputs within the radius / outputs, the precision side)
+    and hit rate (visible instants with an output within the radius, the recall side).
+
+    Args:
+        accuracy: in [0, 1], NaN when there were no outputs.
+        hit_rate: in [0, 1], NaN when the target was never visible.
+        beta: ``1`` for F1; below 1 weighs accuracy more, above 1 the hit rate.
+
+    Returns:
+        NaN when ``hit_rate`` is NaN, 0 when it is 0 (nothing was right), else
+        ``(1 + β²)·accuracy·hit / (β²·accuracy + hit)``.
+    """
+    if hit_rate != hit_rate:
+        return float("nan")
+    if hit_rate == 0:
+        return 0.0
+    b2 = float(beta) ** 2
+    return (1 + b2) * accuracy * hit_rate / (b2 * accuracy + hit_rate)
+
+
 def fused_latency_us(total_latency_us: float, n_outputs: int) -> float:
     """The paper's fused latency: total processing latency over the number of outputs.
 

@@ -1,10 +1,18 @@
 """Localization metrics on hand-made streams."""
 
+import math
+
 import numpy as np
 import pytest
 
 from spikefuse.events import GroundTruth
-from spikefuse.metrics import fused_latency_us, report_stream, score_outputs, tracking_accuracy
+from spikefuse.metrics import (
+    f_beta,
+    fused_latency_us,
+    report_stream,
+    score_outputs,
+    tracking_accuracy,
+)
 
 
 def _truth():
@@ -62,3 +70,12 @@ def test_fused_latency_and_report():
     assert row["stream"] == "x" and row["accuracy"] == 1.0
     assert row["median_latency_ms"] == pytest.approx(0.4)
     assert row["tracking_accuracy"] == pytest.approx(4 / 6)  # ticks 1000..2500 hit
+
+
+def test_f_beta_hand_cases():
+    assert f_beta(0.5, 1.0) == pytest.approx(2 * 0.5 / 1.5)  # F1
+    # β = 0.5: (1.25 · 0.8 · 0.4) / (0.25 · 0.8 + 0.4) = 0.4 / 0.6
+    assert f_beta(0.8, 0.4, 0.5) == pytest.approx(0.4 / 0.6)
+    assert f_beta(0.8, 0.4, 2.0) == pytest.approx(5 * 0.32 / (4 * 0.8 + 0.4))
+    assert f_beta(float("nan"), 0.0) == 0.0  # visible, never answered: nothing right
+    assert math.isnan(f_beta(1.0, float("nan")))  # never visible: undefined

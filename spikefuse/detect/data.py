@@ -343,9 +343,9 @@ class DroneFrameDataset(Dataset):
         self.videos: list[VideoEntry] = []
         self._paths: list[Path] = []
         self.distractor_labels = bool(distractor_labels)
-        self._boxes: list[np.ndarray] = []  # per video: (labelled, 4) xyxy, NaN = no drone box
+        self._boxes: list[np.ndarray] = []  # per video: (labelled, 4) xyxy target box, NaN = none
+        self._box_labels: list[int] = []  # per video: the target boxes' class index
         self._objects: list[np.ndarray] = []  # per video: the labelled object's box (any class)
-        self._object_labels: list[int] = []  # per video: the labelled object's class index
         items: list[tuple[int, int]] = []
         for entry in videos:
             negative = not entry.info.is_drone
@@ -360,7 +360,8 @@ class DroneFrameDataset(Dataset):
             n = min(table.labelled_frames, entry.info.labelled_frames or table.labelled_frames)
             b = table.box[:n]
             objects = np.concatenate([b[:, :2], b[:, :2] + b[:, 2:]], axis=1)
-            xyxy = np.full((n, 4), np.nan) if negative else objects
+            boxed = not negative or self.distractor_labels
+            xyxy = objects if boxed else np.full((n, 4), np.nan)
             frames = np.arange(int(frame_offset), n, int(frame_stride))
             if not include_absent and not negative:
                 frames = frames[table.present[frames]]
@@ -370,9 +371,9 @@ class DroneFrameDataset(Dataset):
             self.videos.append(entry)
             self._paths.append(paths.video)
             self._boxes.append(xyxy)
+            self._box_labels.append(DETECTION_CLASSES.index(object_class)
+                                    if negative and boxed else DRONE_LABEL)
             self._objects.append(objects)
-            self._object_labels.append(DETECTION_CLASSES.index(object_class)
-                                       if negative and self.distractor_labels else DRONE_LABEL)
             items += [(v, int(f)) for f in frames]
         self.items = np.asarray(items, dtype=np.int64).reshape(-1, 2)
         self._open: OrderedDict[int, VideoFrames] = OrderedDict()
@@ -387,7 +388,7 @@ class DroneFrameDataset(Dataset):
     def has_drone(self, index: int) -> bool:
         """Whether item ``index`` has a drone box."""
         v, f = self.items[index]
-        return bool(np.isfinite(self._boxes[v][f, 0]))
+        return self._box_labels[v] == DRONE_LABEL and bool(np.isfinite(self._boxes[v][f, 0]))
 
     def _video(self, v: int) -> VideoFrames:
         frames = self._open.get(v)
@@ -416,10 +417,7 @@ class DroneFrameDataset(Dataset):
         entry = self.videos[v]
         rgb = self.read_frame(index)
         h0, w0 = rgb.shape[:2]
-        box = self._boxes[v][f]
-        label = DRONE_LABEL
-        if self.distractor_labels and not entry.info.is_drone:
-            box, label = self._objects[v][f], self._object_labels[v]
+        box, label = self._boxes[v][f], self._box_labels[v]
         boxes = box[None, :].copy() if np.isfinite(box[0]) else np.zeros((0, 4))
         focus = self._objects[v][f].copy()
         sx = sy = 1.0

@@ -429,11 +429,11 @@ def load_detector(
     _check_name(name)
     if stored is not None and stored != name:
         raise ValueError(f"{path}: holds a {stored!r} model, not {name!r}")
+    stored_classes = meta.get("num_classes") or 2
     if num_classes is None:
-        num_classes = meta.get("num_classes") or 2
+        num_classes = stored_classes
     build_kwargs = {**(meta.get("kwargs") or {}), **kwargs}
     model = build_detector(name, num_classes=num_classes, **build_kwargs)
-    stored_classes = meta.get("num_classes") or 2
     if grow_classes and stored_classes != num_classes:
         if stored_classes > num_classes:
             raise ValueError(f"{path}: holds {stored_classes} classes; grow_classes cannot "

@@ -80,6 +80,12 @@ def top_drone_hit(pred: dict[str, torch.Tensor], target: dict[str, torch.Tensor]
     return float(scores[top]), bool(torch.linalg.vector_norm(pc - tc) <= radius_px)
 
 
+def _drone_class_only(d: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """A prediction or target dict (``boxes``, ``labels``, …) cut to the drone class, on CPU."""
+    keep = (d["labels"] == DRONE_LABEL).cpu()
+    return {k: v.detach().cpu()[keep] for k, v in d.items()}
+
+
 class DroneFrameMetrics:
     """Centre accuracy and drone-present precision/recall, accumulated over frames.
 
@@ -259,13 +265,9 @@ class DetectorModule(L.LightningModule):
         preds = self.model(images)
         self.frame_metrics[split].update(preds, targets)
         if split in self.map_metrics:
-            def drone_only(d: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-                keep = d["labels"] == DRONE_LABEL
-                return {k: d[k].detach().cpu()[keep.cpu()] for k in d}
-
             self.map_metrics[split].update(
-                [drone_only(p) for p in preds],
-                [drone_only(t) for t in self._model_targets(targets)])
+                [_drone_class_only(p) for p in preds],
+                [_drone_class_only(t) for t in self._model_targets(targets)])
         return preds
 
     def _eval_epoch_end(self, split: str) -> None:

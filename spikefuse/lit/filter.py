@@ -65,6 +65,7 @@ import lightning as L
 import numpy as np
 import torch
 
+from spikefuse.metrics import f_beta
 from spikefuse.snn.config import FilterConfig, FilterOutput
 from spikefuse.snn.module import EgoMotionFilter
 from spikefuse.snn.surrogate import SURROGATES, SurrogateSpike
@@ -458,13 +459,8 @@ class LocalizationCounts:
             return c[a] / c[b] if c[b] else float("nan")
 
         acc, hit = ratio("correct", "outputs"), ratio("correct", "visible")
-        if math.isnan(hit):
-            f1 = float("nan")
-        elif c["correct"] == 0:
-            f1 = 0.0
-        else:
-            f1 = 2 * acc * hit / (acc + hit)
-        return {"accuracy": acc, "hit_rate": hit, "f1": f1, "recall": ratio("seen", "visible"),
+        return {"accuracy": acc, "hit_rate": hit, "f1": f_beta(acc, hit),
+                "recall": ratio("seen", "visible"),
                 "false_alarm": ratio("false_alarms", "absent"),
                 "tracking_accuracy": ratio("tracked", "ticks"), "outputs": c["outputs"]}
 
