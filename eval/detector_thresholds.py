@@ -55,6 +55,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--stride", type=int, default=30, help="every N-th labelled frame (30)")
     p.add_argument("--radius", type=float, default=50.0, help="centre radius, px (50)")
     p.add_argument("--thresholds", type=float, nargs="+", default=list(THRESHOLDS))
+    p.add_argument("--verifier", default=None,
+                   help="a box verifier file (spikefuse.detect.verify): score each frame by "
+                        "the best verified box among the detector's --top-k")
+    p.add_argument("--top-k", type=int, default=5, help="verifier candidates per frame (5)")
     args = p.parse_args(argv)
 
     import torch
@@ -73,19 +77,29 @@ def main(argv: list[str] | None = None) -> int:
     else:
         model = load_detector(None, ckpt)
     model.eval()
+    verifier = None
+    if args.verifier is not None:
+        from spikefuse.detect.verify import load_verifier, verify_output
+
+        verifier = load_verifier(args.verifier)
     dm = DroneVideoDataModule(root=args.root, batch_size=4, num_workers=0,
                               eval_frame_stride=args.stride, augment=False)
     dm.setup("validate")
     records = []
     with torch.no_grad():
         for images, targets in dm.val_dataloader():
-            for pred, t in zip(model(images), targets, strict=True):
+            for image, pred, t in zip(images, model(images), targets, strict=True):
+                if verifier is not None:
+                    pred = verify_output(pred, image, verifier, args.top_k)
                 score, hit = top_drone_hit(pred, t, args.radius)
                 d = int(t.get("distance_bin", torch.tensor(-1)))
                 records.append((score, hit, target_drone_boxes(t).shape[0] > 0,
                                 bool(t.get("negative", torch.tensor(False))),
                                 DISTANCE_BINS[d] if 0 <= d < len(DISTANCE_BINS) else None))
     first = called_metrics(records, 0.5, DISTANCE_BINS)
+    if verifier is not None:
+        print(f"verified by {args.verifier} (top {args.top_k} boxes; score "
+              f"sqrt(detector · verifier))")
     print(f"{ckpt}: {int(first['drone_frames'])} frames with a drone, "
           f"{int(first['negative_frames'])} bird/airplane/helicopter frames "
           f"(held-out videos, every {args.stride}th frame); centre acc (top box, any score) "

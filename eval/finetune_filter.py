@@ -51,6 +51,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 WORLDS = ("sparse-forest", "dense-forest")
 NOISES = (0.0, 30.0)
 FILTERS = ("hard-coded", "calibrated", "fine-tuned")
+SELECT = ("f1", "accuracy")
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -108,23 +109,40 @@ def base_config(size: tuple[int, int]):
 
 
 class _KeepBest(L.Callback):
-    """Keeps the filter state with the best validation F-beta of accuracy and hit rate
-    (``beta`` 1: F1; the validation before training included, so the start competes)."""
+    """Keeps the filter state with the best validation score; the validation before training
+    is included, so the start competes.
 
-    def __init__(self, beta: float = 1.0) -> None:
+    Args:
+        beta: ``select="f1"``: the score is the F-beta of accuracy and hit rate (1: F1).
+        select: ``"f1"``, or ``"accuracy"``: the score is the accuracy, among the states whose
+            hit rate is at least the start's (a quieter filter is not a better one).
+    """
+
+    def __init__(self, beta: float = 1.0, select: str = "f1") -> None:
+        if select not in SELECT:
+            raise ValueError(f"select must be one of {SELECT}; got {select!r}")
         self.beta = float(beta)
+        self.select = select
         self.best: tuple[float, int, dict] | None = None
         self.history: list[tuple[int, dict]] = []
+
+    def score(self, m: dict) -> float:
+        """The selection score of validation metrics ``m`` (−1 for an ineligible state)."""
+        from spikefuse.metrics import f_beta
+
+        acc, hit = m.get("accuracy", float("nan")), m.get("hit_rate", float("nan"))
+        if self.select == "accuracy":
+            start_hit = self.history[0][1].get("hit_rate", float("nan"))
+            score = acc if hit >= start_hit else float("nan")
+        else:
+            score = f_beta(acc, hit, self.beta)
+        return -1.0 if score != score else float(score)
 
     def on_validation_end(self, trainer, module) -> None:
         m = {k[4:]: float(v) for k, v in trainer.callback_metrics.items()
              if k.startswith("val/")}
         self.history.append((int(trainer.global_step), m))
-        from spikefuse.metrics import f_beta
-
-        score = f_beta(m.get("accuracy", float("nan")), m.get("hit_rate", float("nan")),
-                       self.beta)
-        score = -1.0 if score != score else score
+        score = self.score(m)
         if self.best is None or score > self.best[0]:
             state = {k: v.detach().clone() for k, v in module.filter.state_dict().items()}
             self.best = (score, int(trainer.global_step), state)
@@ -132,10 +150,10 @@ class _KeepBest(L.Callback):
 
 def finetune(train: list[Path], val: list[Path], init_cfg, steps: int, batch_size: int,
              lr: float, seed: int, workers: int = 1, val_every: int = 50,
-             select_beta: float = 1.0, **module_kwargs):
+             select_beta: float = 1.0, select: str = "f1", **module_kwargs):
     """Fine-tunes a FilterModule started from ``init_cfg`` on ``train`` for ``steps`` steps,
     validating on ``val`` before training and every ``val_every`` steps, and keeps the state
-    with the best validation F-beta (``select_beta``; 1 = F1) of accuracy and hit rate.
+    with the best validation score (:class:`_KeepBest`: ``select``, ``select_beta``).
 
     Returns:
         ``(module with the best state, {"seconds", "best_step", "history"})``.
@@ -149,7 +167,7 @@ def finetune(train: list[Path], val: list[Path], init_cfg, steps: int, batch_siz
                              chunk_epochs=16, shuffle_buffer=128, seed=seed)
     module = FilterModule(height=init_cfg.height, width=init_cfg.width,
                           init_config=init_cfg.to_dict(), lr=lr, **module_kwargs)
-    keep = _KeepBest(select_beta)
+    keep = _KeepBest(select_beta, select)
     trainer = L.Trainer(accelerator="cpu", devices=1, max_steps=steps, max_epochs=-1,
                         val_check_interval=val_every, check_val_every_n_epoch=None,
                         logger=False, enable_checkpointing=False, enable_progress_bar=False,
@@ -186,7 +204,8 @@ def compare(out: Path, world: str, noise: float, args) -> list[dict]:
     cal_s = time.perf_counter() - t0
     module, ft = finetune(train + free, val, cal, args.steps, args.batch_size, args.lr,
                           args.seed, args.workers, args.val_every, args.select_beta,
-                          silence_weight=args.silence_weight)
+                          args.select, silence_weight=args.silence_weight,
+                          clutter_weight=args.clutter_weight, radius_px=args.radius)
     filters = {"hard-coded": EgoMotionFilter(base), "calibrated": EgoMotionFilter(cal),
                "fine-tuned": module.filter}
     rows = []
@@ -238,6 +257,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0, help="fine-tuning seed (0)")
     p.add_argument("--silence-weight", type=float, default=1.0,
                    help="FilterModule's silence_weight: the loss on epochs without the prey (1)")
+    p.add_argument("--clutter-weight", type=float, default=0.0,
+                   help="FilterModule's clutter_weight: the loss on layer-3 spikes farther than "
+                        "--radius from the prey (0)")
+    p.add_argument("--select", choices=SELECT, default="f1",
+                   help="keep the state with the best validation F-beta (f1), or the best "
+                        "validation accuracy among those with at least the start's hit rate")
     p.add_argument("--select-beta", type=float, default=1.0,
                    help="keep the state with the best validation F-beta of accuracy and hit "
                         "rate (1 = F1; < 1 weighs accuracy more)")

@@ -75,24 +75,39 @@ class FrameDetector:
         model: a zoo detector (``nn.Module``); put in evaluation mode.
         score_threshold: a frame has a drone iff its top drone score is ≥ this.
         threads: torch intra-op threads while detecting (``None``: leave as is).
+        verifier: a second stage (:class:`~spikefuse.detect.verify.BoxVerifier`): the box is
+            then the best of the top ``top_k`` drone boxes by ``sqrt(score · verifier
+            probability)``, and that is the score the threshold applies to
+            (:func:`~spikefuse.detect.verify.verify_output`).
+        top_k: the verifier's candidates per frame.
     """
 
     def __init__(self, model: nn.Module, score_threshold: float = 0.5,
-                 threads: int | None = None) -> None:
+                 threads: int | None = None, verifier: nn.Module | None = None,
+                 top_k: int = 5) -> None:
         if not (np.isfinite(score_threshold) and 0.0 <= score_threshold <= 1.0):
             raise ValueError(f"score_threshold must be in [0, 1]; got {score_threshold!r}")
         if threads is not None and int(threads) < 1:
             raise ValueError(f"threads must be ≥ 1; got {threads!r}")
+        if int(top_k) < 1:
+            raise ValueError(f"top_k must be ≥ 1; got {top_k!r}")
         self.model = model.eval()
         self.score_threshold = float(score_threshold)
         self.threads = threads
+        self.verifier = None if verifier is None else verifier.eval()
+        self.top_k = int(top_k)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path | None = None, score_threshold: float = 0.5,
-                        threads: int | None = None) -> FrameDetector:
-        """Loads a checkpoint (``None``: the shipped default) safely (``weights_only``)."""
+                        threads: int | None = None, verifier: str | Path | None = None,
+                        top_k: int = 5) -> FrameDetector:
+        """Loads a checkpoint (``None``: the shipped default) and, when given, a verifier
+        file (:func:`~spikefuse.detect.verify.load_verifier`), safely (``weights_only``)."""
+        from spikefuse.detect.verify import load_verifier
+
         return cls(load_detector(None, default_checkpoint() if path is None else path),
-                   score_threshold, threads)
+                   score_threshold, threads,
+                   None if verifier is None else load_verifier(verifier), top_k)
 
     def __call__(self, rgb: np.ndarray) -> Detection:
         """Detects on one uint8 ``(H, W, 3)`` RGB frame."""
@@ -101,7 +116,12 @@ class FrameDetector:
             torch.set_num_threads(int(self.threads))
         try:
             with torch.inference_mode():
-                out = self.model([rgb_to_tensor(rgb)])[0]
+                image = rgb_to_tensor(rgb)
+                out = self.model([image])[0]
+                if self.verifier is not None:
+                    from spikefuse.detect.verify import verify_output
+
+                    out = verify_output(out, image, self.verifier, self.top_k)
         finally:
             if self.threads is not None:
                 torch.set_num_threads(old)

@@ -5,6 +5,8 @@ from spikefuse.lit.detector import DetectorModule, DroneFrameMetrics
 from spikefuse.lit.filter import FilterModule, LocalizationCounts
 from spikefuse.lit.joint import SpikeFuseModule
 from spikefuse.lit.recording_data import RecordingDataModule, RecordingEpochs
+from spikefuse.lit.verifier import CropDataset, VerifierModule
 
-__all__ = ["DetectorModule", "DroneFrameMetrics", "DroneVideoDataModule", "FilterModule",
-           "LocalizationCounts", "RecordingDataModule", "RecordingEpochs", "SpikeFuseModule"]
+__all__ = ["CropDataset", "DetectorModule", "DroneFrameMetrics", "DroneVideoDataModule",
+           "FilterModule", "LocalizationCounts", "RecordingDataModule", "RecordingEpochs",
+           "SpikeFuseModule", "VerifierModule"]

@@ -20,9 +20,12 @@ Losses, per epoch sample (:func:`filter_losses`), on epochs with ground truth:
   per-epoch form such as ``log(1 + Σ S3)``, whose last spikes weigh most, silenced the filter
   for good in a trial — dense forest, 30 % noise, 320×240: with both layer-2 maps silent the
   AND passes no gradient and nothing can grow back.)
+- **clutter** (prey visible, off by default): the percentage of pixels that spike farther than
+  ``radius_px`` from the true centre (:func:`clutter_loss`) — the spikes that pull the output
+  away.
 
-The total is ``hist_weight · histogram + mask_weight · layer3 + silence_weight · silence``, each
-term averaged over the samples it applies to.
+The total is ``hist_weight · histogram + mask_weight · layer3 + silence_weight · silence +
+clutter_weight · clutter``, each term averaged over the samples it applies to.
 
 Gradients reach a layer-2 neuron through the surrogate of its own spike and, into layer 3,
 through ``S3 = S_h · S_v``: a pixel whose two layer-2 neurons are both silent passes no
@@ -316,6 +319,31 @@ def silence_loss(s3: torch.Tensor) -> torch.Tensor:
     return 100.0 * s3.mean(dim=(1, 2, 3))
 
 
+def clutter_loss(s3: torch.Tensor, center_px: torch.Tensor, radius_px: float) -> torch.Tensor:
+    """``100 · mean(S3 · [‖p − c‖ > r])`` per sample: the percentage of pixels that spike
+    farther than ``radius_px`` from the true centre — the spikes that can pull the layer-4
+    peaks, and so the output, out of the accuracy radius.
+
+    Args:
+        s3: ``(B, 1, H, W)`` layer-3 spikes (0/1, surrogate gradients).
+        center_px: ``(B, 2)`` true centre ``(x, y)`` px (pixel ``(x, y)`` at column ``x``,
+            row ``y``); NaN rows count every pixel as clutter (mask them out).
+        radius_px: the disc's radius, px (> 0).
+
+    Returns:
+        ``(B,)``; 0 when no pixel outside the disc spikes.
+    """
+    if not radius_px > 0:
+        raise ValueError(f"radius_px must be > 0; got {radius_px!r}")
+    _, _, h, w = s3.shape
+    ys = torch.arange(h, dtype=s3.dtype, device=s3.device)[None, :, None]
+    xs = torch.arange(w, dtype=s3.dtype, device=s3.device)[None, None, :]
+    c = center_px.to(s3.dtype)
+    d2 = (xs - c[:, 0, None, None]) ** 2 + (ys - c[:, 1, None, None]) ** 2
+    outside = ~(d2 <= float(radius_px) ** 2)  # NaN centres: everything outside
+    return 100.0 * (s3[:, 0] * outside.to(s3.dtype)).mean(dim=(1, 2))
+
+
 def _masked_mean(values: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
     w = weights.to(values.dtype)
     return (values * w).sum() / w.sum().clamp(min=1.0)
@@ -331,6 +359,8 @@ def filter_losses(
     hist_weight: float = 1.0,
     mask_weight: float = 0.0,
     silence_weight: float = 1.0,
+    clutter_weight: float = 0.0,
+    clutter_radius_px: float = 50.0,
 ) -> dict[str, torch.Tensor]:
     """The fine-tuning objective of one batch (module notes).
 
@@ -344,11 +374,13 @@ def filter_losses(
         hist_weight: weight of the histogram term.
         mask_weight: weight of the layer-3 Dice term.
         silence_weight: weight of the silence term.
+        clutter_weight: weight of the clutter term (:func:`clutter_loss`, prey visible).
+        clutter_radius_px: its disc radius (px; the accuracy radius).
 
     Returns:
-        ``{"loss", "hist", "mask", "silence"}`` scalars; every term stays connected to the
-        graph (zero-weighted when no sample applies) so that every trained parameter gets a
-        gradient, which DDP requires.
+        ``{"loss", "hist", "mask", "silence", "clutter"}`` scalars; every term stays connected
+        to the graph (zero-weighted when no sample applies) so that every trained parameter
+        gets a gradient, which DDP requires.
     """
     visible = batch["visible"] & batch["labelled"]
     absent = batch["labelled"] & ~batch["visible"]
@@ -360,9 +392,11 @@ def filter_losses(
     hist = _masked_mean(torch.where(visible, h, torch.zeros_like(h)), visible)
     mask = _masked_mean(layer3_dice_loss(out.s3, batch["mask"]), visible)
     silence = _masked_mean(silence_loss(out.s3), absent)
-    loss = hist_weight * hist + mask_weight * mask + silence_weight * silence
+    clutter = _masked_mean(clutter_loss(out.s3, center, clutter_radius_px), visible)
+    loss = (hist_weight * hist + mask_weight * mask + silence_weight * silence
+            + clutter_weight * clutter)
     return {"loss": loss, "hist": hist.detach(), "mask": mask.detach(),
-            "silence": silence.detach()}
+            "silence": silence.detach(), "clutter": clutter.detach()}
 
 
 # ---- metrics ------------------------------------------------------------------------------
@@ -521,7 +555,9 @@ class FilterModule(L.LightningModule):
         hist_weight: weight of the histogram loss.
         mask_weight: weight of the layer-3 Dice loss against the prey mask.
         silence_weight: weight of the silence loss on epochs without the prey.
-        radius_px: accuracy radius of the metrics (px).
+        clutter_weight: weight of the clutter loss (layer-3 spikes farther than
+            ``radius_px`` from the prey, on epochs with the prey visible).
+        radius_px: accuracy radius of the metrics and of the clutter loss (px).
         dtype: ``"float64"`` (exact, the default) or ``"float32"`` (faster; exact only for
             integer weights, see :mod:`spikefuse.snn.module`).
     """
@@ -555,6 +591,7 @@ class FilterModule(L.LightningModule):
         hist_weight: float = 1.0,
         mask_weight: float = 0.0,
         silence_weight: float = 1.0,
+        clutter_weight: float = 0.0,
         radius_px: float = 50.0,
         dtype: Literal["float64", "float32"] = "float64",
     ) -> None:
@@ -565,7 +602,7 @@ class FilterModule(L.LightningModule):
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0; got {v!r}")
         for name, v in (("hist_weight", hist_weight), ("mask_weight", mask_weight),
-                        ("silence_weight", silence_weight)):
+                        ("silence_weight", silence_weight), ("clutter_weight", clutter_weight)):
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number ≥ 0; got {v!r}")
         if init_config is not None and not isinstance(init_config, Mapping):
@@ -626,7 +663,7 @@ class FilterModule(L.LightningModule):
         hp = self.hparams
         return filter_losses(out, batch, self.filter.row_centers, self.filter.col_centers,
                              hp.hist_sigma_px, hp.hist_temperature, hp.hist_weight,
-                             hp.mask_weight, hp.silence_weight)
+                             hp.mask_weight, hp.silence_weight, hp.clutter_weight, hp.radius_px)
 
     def training_step(self, batch, batch_idx: int) -> torch.Tensor:
         out = self(batch)
@@ -634,7 +671,7 @@ class FilterModule(L.LightningModule):
         loss = losses["loss"] + keepalive(self.filter)
         bs = int(batch["counts"].shape[0])
         self.log("train/loss", losses["loss"].detach(), prog_bar=True, batch_size=bs)
-        for k in ("hist", "mask", "silence"):
+        for k in ("hist", "mask", "silence", "clutter"):
             self.log(f"train/{k}", losses[k], batch_size=bs)
         return loss
 

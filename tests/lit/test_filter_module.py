@@ -14,6 +14,7 @@ from spikefuse.events.recording import GroundTruth
 from spikefuse.lit import FilterModule, RecordingDataModule
 from spikefuse.lit.filter import (
     LocalizationCounts,
+    clutter_loss,
     evaluate_filter,
     filter_losses,
     gaussian_bin_targets,
@@ -76,6 +77,21 @@ def test_dice_and_silence_losses():
     s3 = torch.zeros(2, 1, 4, 5)
     s3[0, 0, 0, :2] = 1
     assert silence_loss(s3).tolist() == pytest.approx([10.0, 0.0])  # 2 of 20 pixels
+
+
+def test_clutter_loss_counts_spikes_outside_the_radius():
+    s3 = torch.zeros(2, 1, 4, 5, dtype=torch.float64)
+    s3[:, 0, 0, 0] = 1  # pixel (x=0, y=0)
+    s3[:, 0, 3, 4] = 1  # pixel (x=4, y=3): 5 px from (0, 0)
+    centre = torch.tensor([[0.0, 0.0], [4.0, 3.0]], dtype=torch.float64)
+    # radius 5 (inclusive): both spikes inside for either centre
+    assert clutter_loss(s3, centre, 5.0).tolist() == [0.0, 0.0]
+    # radius 4.9: the far spike is clutter, 1 of 20 pixels
+    assert clutter_loss(s3, centre, 4.9).tolist() == pytest.approx([5.0, 5.0])
+    nan = torch.full((2, 2), float("nan"), dtype=torch.float64)
+    assert clutter_loss(s3, nan, 5.0).tolist() == pytest.approx([10.0, 10.0])  # all outside
+    with pytest.raises(ValueError, match="radius"):
+        clutter_loss(s3, centre, 0.0)
 
 
 def test_localization_counts_match_score_outputs(rng):
@@ -313,6 +329,18 @@ def _eval_script():
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
+
+
+def test_keep_best_by_accuracy_needs_the_start_hit_rate():
+    keep = _eval_script()._KeepBest(select="accuracy")
+    keep.history = [(0, {"accuracy": 0.9, "hit_rate": 0.2})]
+    assert keep.score({"accuracy": 0.9, "hit_rate": 0.2}) == 0.9
+    assert keep.score({"accuracy": 1.0, "hit_rate": 0.1}) == -1.0  # quieter: not eligible
+    assert keep.score({"accuracy": 0.95, "hit_rate": 0.3}) == 0.95
+    f1 = _eval_script()._KeepBest(select="f1")
+    assert f1.score({"accuracy": 0.5, "hit_rate": 0.5}) == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="select"):
+        _eval_script()._KeepBest(select="loss")
 
 
 @pytest.mark.slow

@@ -1,0 +1,343 @@
+"""A second stage for the detector: a small drone / not-drone classifier on its top boxes.
+
+The shipped detector (``fcos_tiny``) finds the drone among its first few boxes far more often
+than as its top box, and it calls birds, airplanes and helicopters "drone" at any threshold that
+keeps the distant drones. :class:`BoxVerifier` looks again at each of the detector's ``top_k``
+drone boxes — a square crop around the box with ``context`` times its size, resized to
+``crop_size`` px — and gives the probability that it holds a drone.
+:func:`choose_verified_box` then picks the box with the highest combined score
+``sqrt(detector score · verifier probability)``; a frame has a drone iff that score reaches the
+detector's threshold (:class:`~spikefuse.detect.infer.FrameDetector` with ``verifier=``).
+
+Training data come from the detector itself (:func:`mine_crops`): on the training videos (split
+by video, as the detector's), each of its top boxes is a positive when its centre is close to
+the true drone's (within ``max(min_radius_px, 0.75 · the drone box's longer side)``), a
+negative when it is more than ``negative_radius_px`` away or the frame has no drone (the boxes
+in between are left out); the true drone boxes (jittered) are positives and the labelled
+airplanes, birds and helicopters negatives. ``train/train_verifier.py`` mines and trains
+(:class:`spikefuse.lit.VerifierModule`).
+
+Files (:func:`save_verifier` / :func:`load_verifier`) are plain dicts read with
+``torch.load(..., weights_only=True)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torchvision.ops import roi_align
+
+from spikefuse.detect.zoo import DRONE_LABEL
+
+VERIFIER_FORMAT = "spikefuse-box-verifier-1"
+
+
+def context_boxes(boxes: torch.Tensor, context: float, min_side_px: float) -> torch.Tensor:
+    """Square crop windows around boxes: centred on each box, side
+    ``max(context · longer side, min_side_px)``.
+
+    Args:
+        boxes: ``(K, 4)`` ``(x0, y0, x1, y1)`` px.
+        context: side of the window over the box's longer side (≥ 1).
+        min_side_px: the smallest side, px (> 0).
+
+    Returns:
+        ``(K, 4)`` windows, px (they may reach outside the image).
+    """
+    b = boxes.to(torch.float32).reshape(-1, 4)
+    cx, cy = (b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2
+    side = torch.maximum((b[:, 2:] - b[:, :2]).amax(dim=1) * float(context),
+                         torch.full_like(cx, float(min_side_px)))
+    h = side / 2
+    return torch.stack([cx - h, cy - h, cx + h, cy + h], dim=1)
+
+
+def crop_boxes(image: torch.Tensor, boxes: torch.Tensor, crop_size: int = 64,
+               context: float = 2.0, min_side_px: float = 32.0) -> torch.Tensor:
+    """Crops square windows around boxes (:func:`context_boxes`) and resizes them (bilinear,
+    ``roi_align``); the parts outside the image are 0.
+
+    Args:
+        image: ``(3, H, W)`` float in ``[0, 1]``.
+        boxes: ``(K, 4)`` ``(x0, y0, x1, y1)`` px.
+        crop_size: output side, px.
+        context: see :func:`context_boxes`.
+        min_side_px: see :func:`context_boxes`.
+
+    Returns:
+        ``(K, 3, crop_size, crop_size)`` in ``image``'s dtype.
+    """
+    if image.ndim != 3 or image.shape[0] != 3:
+        raise ValueError(f"image must be (3, H, W); got {tuple(image.shape)}")
+    win = context_boxes(boxes, context, min_side_px).to(image.dtype)
+    if win.shape[0] == 0:
+        return image.new_zeros((0, 3, crop_size, crop_size))
+    return roi_align(image[None], [win], output_size=(int(crop_size), int(crop_size)),
+                     spatial_scale=1.0, sampling_ratio=2, aligned=True)
+
+
+class BoxVerifier(nn.Module):
+    """A drone / not-drone classifier on box crops: four 3×3 conv blocks (BN, ReLU, 2×2 max
+    pool), global average pooling, one linear logit.
+
+    Args:
+        crop_size: crop side, px (a multiple of 16).
+        context: crop window side over the box's longer side.
+        min_side_px: smallest crop window side, px.
+        width: channels of the first block (doubling twice).
+    """
+
+    def __init__(self, crop_size: int = 64, context: float = 2.0, min_side_px: float = 32.0,
+                 width: int = 16) -> None:
+        super().__init__()
+        if int(crop_size) < 16 or int(crop_size) % 16:
+            raise ValueError(f"crop_size must be a multiple of 16 (≥ 16); got {crop_size!r}")
+        if not (math.isfinite(context) and context >= 1):
+            raise ValueError(f"context must be ≥ 1; got {context!r}")
+        if not (math.isfinite(min_side_px) and min_side_px > 0):
+            raise ValueError(f"min_side_px must be > 0; got {min_side_px!r}")
+        if int(width) < 1:
+            raise ValueError(f"width must be ≥ 1; got {width!r}")
+        self.crop_size, self.context = int(crop_size), float(context)
+        self.min_side_px, self.width = float(min_side_px), int(width)
+        chans = [3, width, 2 * width, 4 * width, 4 * width]
+        layers: list[nn.Module] = []
+        for a, b in zip(chans[:-1], chans[1:], strict=True):
+            layers += [nn.Conv2d(a, b, 3, padding=1, bias=False), nn.BatchNorm2d(b),
+                       nn.ReLU(inplace=True), nn.MaxPool2d(2)]
+        self.features = nn.Sequential(*layers)
+        self.head = nn.Linear(chans[-1], 1)
+
+    def config(self) -> dict[str, Any]:
+        """The constructor arguments (for :func:`save_verifier`)."""
+        return {"crop_size": self.crop_size, "context": self.context,
+                "min_side_px": self.min_side_px, "width": self.width}
+
+    def forward(self, crops: torch.Tensor) -> torch.Tensor:
+        """Logits of ``(K, 3, S, S)`` crops in ``[0, 1]`` → ``(K,)``."""
+        x = self.features(crops - 0.5)
+        return self.head(x.mean(dim=(2, 3))).squeeze(1)
+
+    def crops(self, image: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+        """:func:`crop_boxes` with this verifier's settings."""
+        return crop_boxes(image, boxes, self.crop_size, self.context, self.min_side_px)
+
+    @torch.no_grad()
+    def probabilities(self, image: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+        """``(K,)`` drone probabilities of ``boxes`` on ``image`` (``(3, H, W)`` in
+        ``[0, 1]``), in evaluation mode."""
+        if boxes.shape[0] == 0:
+            return torch.zeros(0)
+        was = self.training
+        self.eval()
+        try:
+            return torch.sigmoid(self(self.crops(image, boxes).to(torch.float32)))
+        finally:
+            self.train(was)
+
+
+def save_verifier(verifier: BoxVerifier, path: str | Path, **meta: Any) -> Path:
+    """Writes a verifier (weights and settings, plus plain-value ``meta``) to ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().cpu().clone() for k, v in verifier.state_dict().items()}
+    torch.save({"format": VERIFIER_FORMAT, "config": verifier.config(), "meta": dict(meta),
+                "state_dict": state}, path)
+    return path
+
+
+def load_verifier(path: str | Path) -> BoxVerifier:
+    """Reads a :func:`save_verifier` file safely (``weights_only=True``), in evaluation mode.
+
+    Raises:
+        ValueError: when the file is missing or not a verifier file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"verifier file {path} does not exist")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - torch raises many kinds here
+        raise ValueError(f"cannot read the verifier {path}: {exc}") from None
+    if not isinstance(data, dict) or data.get("format") != VERIFIER_FORMAT:
+        raise ValueError(f"{path} is not a box verifier file (format {VERIFIER_FORMAT!r})")
+    verifier = BoxVerifier(**data["config"])
+    verifier.load_state_dict(data["state_dict"])
+    return verifier.eval()
+
+
+def drone_candidates(output: dict, top_k: int, min_score: float
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+    """A detector output's ``top_k`` best drone boxes with a score ≥ ``min_score``.
+
+    Args:
+        output: one image's torchvision detection output (``boxes``, ``scores``,
+            ``labels``).
+        top_k: the most boxes kept (≥ 1).
+        min_score: the lowest detector score kept.
+
+    Returns:
+        ``(boxes (K, 4), scores (K,))``, best first, ``K ≤ top_k``.
+    """
+    if int(top_k) < 1:
+        raise ValueError(f"top_k must be ≥ 1; got {top_k!r}")
+    keep = (output["labels"] == DRONE_LABEL) & (output["scores"] >= float(min_score))
+    boxes, scores = output["boxes"][keep], output["scores"][keep]
+    order = torch.argsort(scores, descending=True)[: int(top_k)]
+    return boxes[order], scores[order]
+
+
+def choose_verified_box(scores: torch.Tensor, probabilities: torch.Tensor
+                        ) -> tuple[int, float]:
+    """The box with the highest combined score ``sqrt(score · probability)``.
+
+    Args:
+        scores: ``(K,)`` detector scores in ``[0, 1]``.
+        probabilities: ``(K,)`` verifier probabilities.
+
+    Returns:
+        ``(index, combined score)``; ``(-1, 0.0)`` when ``K = 0``.
+    """
+    if scores.shape != probabilities.shape:
+        raise ValueError(f"scores {tuple(scores.shape)} and probabilities "
+                         f"{tuple(probabilities.shape)} differ in shape")
+    if scores.numel() == 0:
+        return -1, 0.0
+    combined = torch.sqrt(scores.double().clamp(min=0) * probabilities.double().clamp(min=0))
+    i = int(torch.argmax(combined))
+    return i, float(combined[i])
+
+
+def verify_output(output: dict, image: torch.Tensor, verifier: BoxVerifier, top_k: int = 5,
+                  min_score: float = 0.05) -> dict[str, torch.Tensor]:
+    """A detector output re-scored by the verifier: its one drone box is the candidate with
+    the best combined score (:func:`choose_verified_box`), that score its score.
+
+    Args:
+        output: one image's torchvision detection output.
+        image: that image, ``(3, H, W)`` in ``[0, 1]`` (the boxes' px).
+        verifier: the verifier.
+        top_k: candidates (:func:`drone_candidates`).
+        min_score: their lowest detector score.
+
+    Returns:
+        ``{"boxes" (n, 4), "scores" (n,), "labels" (n,)}`` with ``n`` 1, or 0 without a
+        candidate — the same keys as a detector output, so what reads one reads this.
+    """
+    boxes, scores = drone_candidates(output, top_k, min_score)
+    i, combined = choose_verified_box(scores, verifier.probabilities(image, boxes))
+    if i < 0:
+        return {"boxes": boxes.new_zeros((0, 4)), "scores": scores.new_zeros(0),
+                "labels": torch.zeros(0, dtype=torch.int64)}
+    return {"boxes": boxes[i:i + 1], "scores": torch.tensor([combined], dtype=scores.dtype),
+            "labels": torch.tensor([DRONE_LABEL], dtype=torch.int64)}
+
+
+def label_candidates(boxes: torch.Tensor, drone_box: torch.Tensor | None,
+                     min_radius_px: float = 15.0, negative_radius_px: float = 50.0
+                     ) -> torch.Tensor:
+    """Training labels of detector boxes: 1 (on the drone), 0 (not), −1 (left out).
+
+    Args:
+        boxes: ``(K, 4)`` detector boxes px.
+        drone_box: the true drone box ``(4,)`` px, or ``None`` when the frame has none.
+        min_radius_px: a box whose centre is within ``max(min_radius_px, 0.75 · the drone
+            box's longer side)`` of the drone's is a positive.
+        negative_radius_px: one farther than this is a negative.
+
+    Returns:
+        ``(K,)`` int64.
+    """
+    k = boxes.shape[0]
+    if drone_box is None:
+        return torch.zeros(k, dtype=torch.int64)
+    c = (boxes[:, :2] + boxes[:, 2:]) / 2
+    t = (drone_box[:2] + drone_box[2:]) / 2
+    d = (c - t).norm(dim=1)
+    pos_r = max(float(min_radius_px), 0.75 * float((drone_box[2:] - drone_box[:2]).max()))
+    out = torch.full((k,), -1, dtype=torch.int64)
+    out[d <= pos_r] = 1
+    out[d > float(negative_radius_px)] = 0
+    return out
+
+
+def jitter_box(box: torch.Tensor, rng: np.random.Generator, shift: float = 0.15,
+               scale: float = 0.2) -> torch.Tensor:
+    """A box moved by up to ``shift`` of its size and scaled by ``1 ± scale`` (uniform)."""
+    w, h = float(box[2] - box[0]), float(box[3] - box[1])
+    cx = float(box[0] + box[2]) / 2 + rng.uniform(-shift, shift) * w
+    cy = float(box[1] + box[3]) / 2 + rng.uniform(-shift, shift) * h
+    s = 1 + rng.uniform(-scale, scale)
+    return torch.tensor([cx - s * w / 2, cy - s * h / 2, cx + s * w / 2, cy + s * h / 2])
+
+
+@torch.no_grad()
+def mine_crops(model: nn.Module, frames: Iterable[tuple[torch.Tensor, dict]],
+               verifier: BoxVerifier, top_k: int = 5, min_score: float = 0.05,
+               jitter_copies: int = 2, seed: int = 0, min_radius_px: float = 15.0,
+               negative_radius_px: float = 50.0) -> dict[str, torch.Tensor]:
+    """Verifier training crops from a detector's boxes on labelled frames (module notes).
+
+    Args:
+        model: the detector (evaluation mode is set).
+        frames: ``(image (3, H, W) in [0, 1], target)`` pairs as
+            :class:`~spikefuse.detect.data.DroneFrameDataset` gives them (with
+            ``distractor_labels=True`` the airplanes, birds and helicopters have boxes).
+        verifier: gives the crop settings.
+        top_k: detector boxes per frame.
+        min_score: their lowest score.
+        jitter_copies: jittered copies of each true drone box (positives).
+        seed: the jitter's seed.
+        min_radius_px: see :func:`label_candidates`.
+        negative_radius_px: see :func:`label_candidates`.
+
+    Returns:
+        ``{"crops": (N, 3, S, S) uint8, "labels": (N,) int64, "source": (N,) int64}`` with
+        ``source`` 0 = a detector box, 1 = a true drone box, 2 = a true distractor box.
+    """
+    model.eval()
+    rng = np.random.default_rng(seed)
+    crops, labels, source = [], [], []
+    for image, target in frames:
+        out = model([image])[0]
+        boxes, _ = drone_candidates(out, top_k, min_score)
+        tb, tl = target["boxes"], target["labels"]
+        drone = tb[tl == DRONE_LABEL]
+        drone_box = drone[0] if drone.shape[0] else None
+        lab = label_candidates(boxes, drone_box, min_radius_px, negative_radius_px)
+        keep = lab >= 0
+        extra, extra_lab, extra_src = [], [], []
+        if drone_box is not None:
+            extra += [drone_box] + [jitter_box(drone_box, rng) for _ in range(jitter_copies)]
+            extra_lab += [1] * (1 + jitter_copies)
+            extra_src += [1] * (1 + jitter_copies)
+        for b in tb[tl != DRONE_LABEL]:
+            extra.append(b)
+            extra_lab.append(0)
+            extra_src.append(2)
+        all_boxes = torch.cat([boxes[keep].float(),
+                               torch.stack(extra).float() if extra else torch.zeros(0, 4)])
+        if all_boxes.shape[0] == 0:
+            continue
+        c = verifier.crops(image.float(), all_boxes)
+        crops.append((c.clamp(0, 1) * 255).round().to(torch.uint8))
+        labels.append(torch.cat([lab[keep], torch.tensor(extra_lab, dtype=torch.int64)]))
+        source.append(torch.cat([torch.zeros(int(keep.sum()), dtype=torch.int64),
+                                 torch.tensor(extra_src, dtype=torch.int64)]))
+    s = verifier.crop_size
+    if not crops:
+        return {"crops": torch.zeros(0, 3, s, s, dtype=torch.uint8),
+                "labels": torch.zeros(0, dtype=torch.int64),
+                "source": torch.zeros(0, dtype=torch.int64)}
+    return {"crops": torch.cat(crops), "labels": torch.cat(labels), "source": torch.cat(source)}
+
+
+__all__ = ["VERIFIER_FORMAT", "BoxVerifier", "choose_verified_box", "context_boxes",
+           "crop_boxes", "drone_candidates", "jitter_box", "label_candidates", "load_verifier",
+           "mine_crops", "save_verifier", "verify_output"]

@@ -1,0 +1,142 @@
+"""Mine crops with a detector and train its second stage, the box verifier.
+
+    python train/train_verifier.py --out runs/verifier                 # shipped detector
+    python train/train_verifier.py --out runs/verifier \
+        --save spikefuse/detect/checkpoints/verifier_default.pt
+
+1. **Mine** (:func:`spikefuse.detect.verify.mine_crops`): the detector runs on every
+   ``--frame-stride``-th labelled frame of the *training* videos of each ``--root`` (split by
+   video exactly as the detector's data module splits them: ``val_fraction`` 0.2,
+   ``split_seed`` 0), keeping its ``--top-k`` drone boxes; with the true drone boxes (jittered)
+   and the labelled airplanes, birds and helicopters they make the training crops. The held-out
+   videos of the first root give validation crops the same way. Crops are cached in ``--out``
+   (``crops_<split>.pt``, keyed by the settings).
+2. **Train** :class:`spikefuse.lit.VerifierModule` with a Lightning Trainer (progress bar, CSV
+   logs and checkpoints in ``--out``) for ``--epochs`` epochs.
+3. **Save** the verifier (:func:`spikefuse.detect.verify.save_verifier`) to ``--save``.
+
+Score the detector with it on the held-out videos with
+``python eval/detector_thresholds.py DETECTOR --verifier VERIFIER``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
+
+
+def mine_split(args, split: str, roots: list[str], verifier_cfg: dict, model) -> dict:
+    """The crops of one split (cached in ``args.out``)."""
+    import torch
+
+    from spikefuse.detect.data import DroneVideoDataModule
+    from spikefuse.detect.verify import BoxVerifier, mine_crops
+
+    key = {"split": split, "roots": roots, "detector": str(args.detector),
+           "stride": args.frame_stride, "top_k": args.top_k, "min_score": args.min_score,
+           "verifier": verifier_cfg, "jitter_copies": args.jitter_copies}
+    path = Path(args.out) / f"crops_{split}.pt"
+    if path.is_file():
+        data = torch.load(path, weights_only=True)
+        if data.get("key") == json.dumps(key, sort_keys=True):
+            return data
+    crops: dict[str, list] = {"crops": [], "labels": [], "source": []}
+    t0 = time.perf_counter()
+    for root in roots:
+        dm = DroneVideoDataModule(root=root, batch_size=1, num_workers=0,
+                                  frame_stride=args.frame_stride,
+                                  eval_frame_stride=args.frame_stride, augment=False,
+                                  distractor_labels=True)
+        dm.setup("fit")
+        ds = dm.datasets["train" if split == "train" else "val"]
+        frames = (ds[i] for i in range(len(ds)))
+        part = mine_crops(model, frames, BoxVerifier(**verifier_cfg), args.top_k,
+                          args.min_score, args.jitter_copies, seed=args.seed)
+        for k in crops:
+            crops[k].append(part[k])
+        print(f"{split}: {root}: {len(ds)} frames → {part['labels'].numel()} crops "
+              f"({int(part['labels'].sum())} positive), {time.perf_counter() - t0:.0f} s",
+              flush=True)
+    data = {k: torch.cat(v) for k, v in crops.items()}
+    data["key"] = json.dumps(key, sort_keys=True)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(data, path)
+    return data
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--detector", default=None, help="detector checkpoint (the shipped one)")
+    p.add_argument("--root", nargs="+", default=None,
+                   help="drone-videos roots (default: the shared real videos, then "
+                        "data/sim-chase when it exists); validation uses the first")
+    p.add_argument("--out", default="runs/verifier", help="cache, logs and checkpoints")
+    p.add_argument("--save", default=None, help="the verifier file (default OUT/verifier.pt)")
+    p.add_argument("--frame-stride", type=int, default=20, help="every N-th frame (20)")
+    p.add_argument("--top-k", type=int, default=5, help="detector boxes per frame (5)")
+    p.add_argument("--min-score", type=float, default=0.05, help="their lowest score (0.05)")
+    p.add_argument("--jitter-copies", type=int, default=2, help="jittered true boxes (2)")
+    p.add_argument("--crop-size", type=int, default=64)
+    p.add_argument("--context", type=float, default=2.0)
+    p.add_argument("--min-side", type=float, default=32.0)
+    p.add_argument("--width", type=int, default=16)
+    p.add_argument("--epochs", type=int, default=15)
+    p.add_argument("--batch-size", type=int, default=128)
+    p.add_argument("--lr", type=float, default=0.002)
+    p.add_argument("--pos-weight", type=float, default=1.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2)
+    args = p.parse_args(argv)
+
+    import lightning as L
+    import torch
+    from torch.utils.data import DataLoader
+
+    from spikefuse.detect.infer import default_checkpoint
+    from spikefuse.detect.verify import save_verifier
+    from spikefuse.detect.zoo import load_detector
+    from spikefuse.lit.verifier import CropDataset, VerifierModule
+
+    torch.set_num_threads(args.threads)
+    if args.root is None:
+        from spikefuse.detect.data import default_drone_videos_root
+
+        args.root = [str(default_drone_videos_root())]
+        if Path("data/sim-chase/index.csv").is_file():
+            args.root.append("data/sim-chase")
+    args.detector = args.detector or str(default_checkpoint())
+    model = load_detector(None, args.detector).eval()
+    vcfg = {"crop_size": args.crop_size, "context": args.context,
+            "min_side_px": args.min_side, "width": args.width}
+    train = mine_split(args, "train", args.root, vcfg, model)
+    val = mine_split(args, "val", args.root[:1], vcfg, model)
+    for name, d in (("train", train), ("val", val)):
+        print(f"{name}: {d['labels'].numel()} crops, {int(d['labels'].sum())} positive")
+
+    L.seed_everything(args.seed, verbose=False)
+    module = VerifierModule(**vcfg, lr=args.lr, pos_weight=args.pos_weight)
+    train_dl = DataLoader(CropDataset(train["crops"], train["labels"], augment=True,
+                                      seed=args.seed), batch_size=args.batch_size, shuffle=True)
+    val_dl = DataLoader(CropDataset(val["crops"], val["labels"]), batch_size=256)
+    trainer = L.Trainer(accelerator="cpu", devices=1, max_epochs=args.epochs,
+                        default_root_dir=args.out, log_every_n_steps=10,
+                        logger=L.pytorch.loggers.CSVLogger(args.out, name="logs"))
+    trainer.fit(module, train_dl, val_dl)
+    save = Path(args.save or Path(args.out) / "verifier.pt")
+    metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
+    save_verifier(module.model, save, detector=Path(args.detector).name, top_k=args.top_k,
+                  min_score=args.min_score, epochs=args.epochs, frame_stride=args.frame_stride,
+                  train_crops=int(train["labels"].numel()),
+                  val_accuracy=metrics.get("val/accuracy", float("nan")))
+    print(f"verifier saved to {save} ({save.stat().st_size / 1e3:.0f} kB); "
+          + ", ".join(f"{k} {v:.3f}" for k, v in sorted(metrics.items())))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
