@@ -4,8 +4,8 @@ For each world (sparse and dense forest) and self-velocity noise (0 and 30 %, th
 ``V·(1 ± n/100)`` model), the script
 
 1. simulates (``spikefuse.sim.simulate``, cached in ``--out``) prey-free runs for calibration
-   (seeds 100–101), prey runs for fine-tuning (1–3), a prey run for validation (4) and held-out
-   prey runs for the test (11–12) — every run its own forest layout (the seed), the same
+   (seeds 100–101), prey runs for fine-tuning (1–6), prey runs for validation (7–10) and
+   held-out prey runs for the test (11–16) — every run its own forest layout (the seed), the same
    scenario: a close prey (0.5 m, 2 m ahead) zigzagging at 6 m/s across the view while the
    predator sweeps its yaw sinusoidally (peak 0.5 rad/s, period 2 s), 2 s per run;
 2. scores, on the held-out runs, the **hard-coded** filter (the default tables ``V[k] = k``,
@@ -13,8 +13,10 @@ For each world (sparse and dense forest) and self-velocity noise (0 and 30 %, th
    the prey-free runs, 99 % quantile) and the **fine-tuned** one (``spikefuse.lit.FilterModule``
    initialized with the calibrated tables, trained with surrogate gradients on the prey runs
    and the prey-free runs for ``--steps`` Adam steps of ``--batch-size`` epochs, validated on
-   the validation run before training and every ``--val-every`` steps; the state with the best
-   validation F1 is kept — the calibrated start included, so the test runs never choose);
+   the validation runs before training and every ``--val-every`` steps; the state with the best
+   validation accuracy among those whose validation hit rate is at least the start's is kept
+   (``--select accuracy``; ``--select f1``: the best F1) — the calibrated start included, so
+   the test runs never choose);
 3. prints a table and writes ``results.json`` (with the validation history).
 
 Filter settings: span 10, θ = 0, histogram bins of 10 px, ``Δ_v = 0.05`` px per velocity bin
@@ -245,24 +247,25 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--noise", nargs="+", type=float, default=list(NOISES),
                    help="self-velocity noise in %% (0 30)")
     p.add_argument("--calib-seeds", type=parse_seeds, default=parse_seeds("100-101"))
-    p.add_argument("--train-seeds", type=parse_seeds, default=parse_seeds("1-3"))
-    p.add_argument("--val-seeds", type=parse_seeds, default=parse_seeds("4"),
-                   help="prey runs that select the fine-tuning checkpoint (4)")
-    p.add_argument("--test-seeds", type=parse_seeds, default=parse_seeds("11-12"))
+    p.add_argument("--train-seeds", type=parse_seeds, default=parse_seeds("1-6"))
+    p.add_argument("--val-seeds", type=parse_seeds, default=parse_seeds("7-10"),
+                   help="prey runs that select the fine-tuning checkpoint (7-10)")
+    p.add_argument("--test-seeds", type=parse_seeds, default=parse_seeds("11-16"))
     p.add_argument("--steps", type=int, default=300, help="fine-tuning optimizer steps (300)")
     p.add_argument("--batch-size", type=int, default=16, help="epochs per step (16)")
     p.add_argument("--lr", type=float, default=0.003, help="Adam learning rate (0.003)")
-    p.add_argument("--val-every", type=int, default=50,
-                   help="validate (and keep the best by F1) every N steps (50)")
+    p.add_argument("--val-every", type=int, default=25,
+                   help="validate (and keep the best state) every N steps (25)")
     p.add_argument("--seed", type=int, default=0, help="fine-tuning seed (0)")
     p.add_argument("--silence-weight", type=float, default=1.0,
                    help="FilterModule's silence_weight: the loss on epochs without the prey (1)")
     p.add_argument("--clutter-weight", type=float, default=0.0,
                    help="FilterModule's clutter_weight: the loss on layer-3 spikes farther than "
                         "--radius from the prey (0)")
-    p.add_argument("--select", choices=SELECT, default="f1",
-                   help="keep the state with the best validation F-beta (f1), or the best "
-                        "validation accuracy among those with at least the start's hit rate")
+    p.add_argument("--select", choices=SELECT, default="accuracy",
+                   help="keep the state with the best validation accuracy among those with at "
+                        "least the start's hit rate (accuracy, the default), or the best "
+                        "validation F-beta of accuracy and hit rate (f1)")
     p.add_argument("--select-beta", type=float, default=1.0,
                    help="keep the state with the best validation F-beta of accuracy and hit "
                         "rate (1 = F1; < 1 weighs accuracy more)")

@@ -8,7 +8,8 @@
    ``--frame-stride``-th labelled frame of the *training* videos of each ``--root`` (split by
    video exactly as the detector's data module splits them: ``val_fraction`` 0.2,
    ``split_seed`` 0), keeping its ``--top-k`` drone boxes; with the true drone boxes (jittered)
-   and the labelled airplanes, birds and helicopters they make the training crops. The held-out
+   and the labelled airplanes, birds and helicopters (whole and in parts) they make the
+   training crops. The held-out
    videos of the first root give validation crops the same way. Crops are cached in ``--out``
    (``crops_<split>.pt``, keyed by the settings).
 2. **Train** :class:`spikefuse.lit.VerifierModule` with a Lightning Trainer (progress bar, CSV
@@ -39,7 +40,8 @@ def mine_split(args, split: str, roots: list[str], verifier_cfg: dict, model) ->
 
     key = {"split": split, "roots": roots, "detector": str(args.detector),
            "stride": args.frame_stride, "top_k": args.top_k, "min_score": args.min_score,
-           "verifier": verifier_cfg, "jitter_copies": args.jitter_copies}
+           "verifier": verifier_cfg, "jitter_copies": args.jitter_copies,
+           "part_copies": args.part_copies}
     path = Path(args.out) / f"crops_{split}.pt"
     if path.is_file():
         data = torch.load(path, weights_only=True)
@@ -56,7 +58,8 @@ def mine_split(args, split: str, roots: list[str], verifier_cfg: dict, model) ->
         ds = dm.datasets["train" if split == "train" else "val"]
         frames = (ds[i] for i in range(len(ds)))
         part = mine_crops(model, frames, BoxVerifier(**verifier_cfg), args.top_k,
-                          args.min_score, args.jitter_copies, seed=args.seed)
+                          args.min_score, args.jitter_copies, seed=args.seed,
+                          part_copies=args.part_copies)
         for k in crops:
             crops[k].append(part[k])
         print(f"{split}: {root}: {len(ds)} frames → {part['labels'].numel()} crops "
@@ -81,6 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--top-k", type=int, default=5, help="detector boxes per frame (5)")
     p.add_argument("--min-score", type=float, default=0.05, help="their lowest score (0.05)")
     p.add_argument("--jitter-copies", type=int, default=2, help="jittered true boxes (2)")
+    p.add_argument("--part-copies", type=int, default=2,
+                   help="parts of each airplane/bird/helicopter box, as negatives (2)")
     p.add_argument("--crop-size", type=int, default=64)
     p.add_argument("--context", type=float, default=2.0)
     p.add_argument("--min-side", type=float, default=32.0)

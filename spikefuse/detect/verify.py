@@ -13,8 +13,9 @@ Training data come from the detector itself (:func:`mine_crops`): on the trainin
 by video, as the detector's), each of its top boxes is a positive when its centre is close to
 the true drone's (within ``max(min_radius_px, 0.75 · the drone box's longer side)``), a
 negative when it is more than ``negative_radius_px`` away or the frame has no drone (the boxes
-in between are left out); the true drone boxes (jittered) are positives and the labelled
-airplanes, birds and helicopters negatives. ``train/train_verifier.py`` mines and trains
+in between are left out); the true drone boxes (jittered) are positives, and the labelled
+airplanes, birds and helicopters — whole, and parts of them (:func:`part_box`: a head-on
+airliner's wing or nose is the detector's usual false drone) — negatives. ``train/train_verifier.py`` mines and trains
 (:class:`spikefuse.lit.VerifierModule`).
 
 Files (:func:`save_verifier` / :func:`load_verifier`) are plain dicts read with
@@ -277,11 +278,21 @@ def jitter_box(box: torch.Tensor, rng: np.random.Generator, shift: float = 0.15,
     return torch.tensor([cx - s * w / 2, cy - s * h / 2, cx + s * w / 2, cy + s * h / 2])
 
 
+def part_box(box: torch.Tensor, rng: np.random.Generator, low: float = 0.3,
+             high: float = 0.6) -> torch.Tensor:
+    """A random box inside ``box`` with each side ``U(low, high)`` times ``box``'s."""
+    x0, y0, x1, y1 = (float(v) for v in box)
+    w, h = (x1 - x0) * rng.uniform(low, high), (y1 - y0) * rng.uniform(low, high)
+    px, py = x0 + rng.uniform(0, x1 - x0 - w), y0 + rng.uniform(0, y1 - y0 - h)
+    return torch.tensor([px, py, px + w, py + h])
+
+
 @torch.no_grad()
 def mine_crops(model: nn.Module, frames: Iterable[tuple[torch.Tensor, dict]],
                verifier: BoxVerifier, top_k: int = 5, min_score: float = 0.05,
                jitter_copies: int = 2, seed: int = 0, min_radius_px: float = 15.0,
-               negative_radius_px: float = 50.0) -> dict[str, torch.Tensor]:
+               negative_radius_px: float = 50.0, part_copies: int = 2
+               ) -> dict[str, torch.Tensor]:
     """Verifier training crops from a detector's boxes on labelled frames (module notes).
 
     Args:
@@ -296,10 +307,12 @@ def mine_crops(model: nn.Module, frames: Iterable[tuple[torch.Tensor, dict]],
         seed: the jitter's seed.
         min_radius_px: see :func:`label_candidates`.
         negative_radius_px: see :func:`label_candidates`.
+        part_copies: parts (:func:`part_box`) of each true distractor box (negatives).
 
     Returns:
         ``{"crops": (N, 3, S, S) uint8, "labels": (N,) int64, "source": (N,) int64}`` with
-        ``source`` 0 = a detector box, 1 = a true drone box, 2 = a true distractor box.
+        ``source`` 0 = a detector box, 1 = a true drone box, 2 = a true distractor box,
+        3 = a part of one.
     """
     model.eval()
     rng = np.random.default_rng(seed)
@@ -318,9 +331,9 @@ def mine_crops(model: nn.Module, frames: Iterable[tuple[torch.Tensor, dict]],
             extra_lab += [1] * (1 + jitter_copies)
             extra_src += [1] * (1 + jitter_copies)
         for b in tb[tl != DRONE_LABEL]:
-            extra.append(b)
-            extra_lab.append(0)
-            extra_src.append(2)
+            extra += [b] + [part_box(b, rng) for _ in range(part_copies)]
+            extra_lab += [0] * (1 + part_copies)
+            extra_src += [2] + [3] * part_copies
         all_boxes = torch.cat([boxes[keep].float(),
                                torch.stack(extra).float() if extra else torch.zeros(0, 4)])
         if all_boxes.shape[0] == 0:
@@ -340,4 +353,4 @@ def mine_crops(model: nn.Module, frames: Iterable[tuple[torch.Tensor, dict]],
 
 __all__ = ["VERIFIER_FORMAT", "BoxVerifier", "choose_verified_box", "context_boxes",
            "crop_boxes", "drone_candidates", "jitter_box", "label_candidates", "load_verifier",
-           "mine_crops", "save_verifier", "verify_output"]
+           "mine_crops", "part_box", "save_verifier", "verify_output"]

@@ -71,7 +71,7 @@ class VerifierModule(L.LightningModule):
         context: crop window side over the box's longer side.
         min_side_px: smallest crop window side, px.
         width: channels of its first block.
-        lr: AdamW learning rate.
+        lr: AdamW learning rate at the start (cosine decay to 0 over the run, per step).
         weight_decay: AdamW weight decay.
         pos_weight: weight of the positives in the loss (> 0).
     """
@@ -122,8 +122,11 @@ class VerifierModule(L.LightningModule):
             self.log("val/rejection", (~called[~pos]).float().mean(), prog_bar=True)
 
     def configure_optimizers(self):
-        return torch.optim.AdamW(self.parameters(), lr=self.hparams.lr,
-                                 weight_decay=self.hparams.weight_decay)
+        opt = torch.optim.AdamW(self.parameters(), lr=self.hparams.lr,
+                                weight_decay=self.hparams.weight_decay)
+        steps = max(int(self.trainer.estimated_stepping_batches), 1)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=steps)
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
 
     def on_train_epoch_start(self) -> None:
         loader = self.trainer.train_dataloader

@@ -18,6 +18,7 @@ from spikefuse.detect.verify import (
     label_candidates,
     load_verifier,
     mine_crops,
+    part_box,
     save_verifier,
     verify_output,
 )
@@ -72,6 +73,15 @@ def test_drone_candidates_keep_the_best_drone_boxes():
     assert drone_candidates(out, top_k=1, min_score=0.0)[1].tolist() == pytest.approx([0.6])
     with pytest.raises(ValueError, match="top_k"):
         drone_candidates(out, 0, 0.0)
+
+
+def test_part_box_lies_inside():
+    rng = np.random.default_rng(0)
+    box = torch.tensor([10.0, 20.0, 110.0, 70.0])
+    for _ in range(50):
+        x0, y0, x1, y1 = part_box(box, rng).tolist()
+        assert 10 <= x0 < x1 <= 110 and 20 <= y0 < y1 <= 70
+        assert 30 - 1e-9 <= x1 - x0 <= 60 + 1e-9 and 15 - 1e-9 <= y1 - y0 <= 30 + 1e-9
 
 
 def test_label_candidates_hand_computed():
@@ -152,6 +162,7 @@ def test_mine_crops_on_synthetic_frames_labels_every_source():
     src, lab = d["source"], d["labels"]
     assert int((src == 1).sum()) == 3 and bool((lab[src == 1] == 1).all())  # box + 2 jittered
     assert int((src == 2).sum()) == 1 and bool((lab[src == 2] == 0).all())  # the bird
+    assert int((src == 3).sum()) == 2 and bool((lab[src == 3] == 0).all())  # two parts of it
     # the bird frame's detector boxes are all negatives; at most top_k per frame
     assert int((src == 0).sum()) <= 6
 

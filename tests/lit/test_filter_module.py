@@ -345,33 +345,36 @@ def test_keep_best_by_accuracy_needs_the_start_hit_rate():
 
 @pytest.mark.slow
 def test_fine_tuning_against_calibration_on_held_out_dense_forest(tmp_path):
-    """The dense forest with 30 % self-velocity noise, exactly as ``eval/finetune_filter.py``
-    runs it (320×240, 2 s runs; calibration on prey-free seeds 100–101; fine-tuning from the
-    calibrated tables on prey seeds 1–3 and the prey-free runs, 300 Adam steps of 16 epochs at
-    lr 0.003, the checkpoint chosen by F1 on seed 4; test on seeds 11–12, 1060 epochs).
+    """The dense forest with 30 % self-velocity noise as ``eval/finetune_filter.py`` runs it by
+    default (320×240, 2 s runs; calibration on prey-free seeds 100–101; fine-tuning from the
+    calibrated tables on prey seeds 1–6 and the prey-free runs, Adam steps of 16 epochs at lr
+    0.003, validated every 25 steps on seeds 7–10, the state kept being the best validation
+    accuracy among those with at least the start's hit rate; test on seeds 11–16, 3180
+    epochs), but for the first 100 of its 300 steps: the script keeps the state of step 75
+    (its validation accuracy 0.879 is the best of the 13 validations), which these steps
+    reach the same way (constant learning rate, the same data order).
 
-    Measured (CPU, seeds fixed): calibrated 135 outputs, accuracy 100.0 %, hit 13.0 %, F1
-    0.229, tracking 32.2 %; fine-tuned 669 outputs, accuracy 97.3 %, hit 62.5 %, F1 0.761,
-    tracking 88.8 %; hard-coded accuracy 76.0 %, hit 60.1 %, tracking 72.5 %. So fine-tuning
-    does **not** beat the calibrated filter's accuracy within 50 px (the calibrated filter is
-    right every time it answers, but answers in one visible epoch in eight); it gives almost
-    five times the correct outputs at 2.7 points less accuracy, and beats the hard-coded filter
-    on accuracy and tracking. The assertions are those measurements, with a little room for
+    Measured (this project's CPU machine, 2026-12-18, seeds fixed): hard-coded 2542 outputs,
+    accuracy 59.8 %, tracking 63.3 %; calibrated 361 outputs, accuracy 92.2 %, hit 11.8 %,
+    tracking 38.0 %; fine-tuned (step 75) 1402 outputs, accuracy 95.6 %, hit 47.5 %, tracking
+    92.5 %. So the fine-tuned filter is more accurate than the calibrated one *and* answers
+    four times as often. The assertions are those measurements, with a little room for
     floating-point differences between machines.
     """
     ff = _eval_script()
-    args = ff.parse_args(["--out", str(tmp_path), "--worlds", "dense-forest", "--noise", "30"])
+    args = ff.parse_args(["--out", str(tmp_path), "--worlds", "dense-forest", "--noise", "30",
+                          "--steps", "100"])
     rows = ff.compare(tmp_path, "dense-forest", 30.0, args)
     hard, cal, tuned = (next(r for r in rows if r["filter"] == f) for f in ff.FILTERS)
-    assert cal["accuracy"] == 1.0 and cal["outputs"] == 135
-    # what fine-tuning wins: correct outputs (hit rate, F1) and tracking
-    assert tuned["hit_rate"] - cal["hit_rate"] >= 0.47  # measured +0.495
-    assert tuned["f1"] - cal["f1"] >= 0.50  # measured +0.532
-    assert tuned["tracking_accuracy"] - cal["tracking_accuracy"] >= 0.53  # measured +0.566
-    # what it gives up: accuracy, a little (measured −0.027); it stays far above hard-coded
-    assert cal["accuracy"] - 0.04 <= tuned["accuracy"] < cal["accuracy"]
-    assert tuned["accuracy"] - hard["accuracy"] >= 0.19  # measured +0.213
-    assert tuned["tracking_accuracy"] - hard["tracking_accuracy"] >= 0.14  # measured +0.163
+    assert tuned["best_step"] == 75
+    assert cal["outputs"] == 361 and cal["accuracy"] == pytest.approx(0.9224, abs=1e-3)
+    # the issue's comparison: accuracy within 50 px on held-out runs (measured +0.034)
+    assert tuned["accuracy"] - cal["accuracy"] >= 0.025
+    # with more correct outputs, not fewer (measured hit +0.357, tracking +0.546)
+    assert tuned["hit_rate"] - cal["hit_rate"] >= 0.30
+    assert tuned["tracking_accuracy"] - cal["tracking_accuracy"] >= 0.50
+    assert tuned["accuracy"] - hard["accuracy"] >= 0.30  # measured +0.359
+    assert tuned["tracking_accuracy"] - hard["tracking_accuracy"] >= 0.25  # measured +0.292
     # the learned filter keeps the learnable form's constraints
     learned = {k: torch.tensor(v, dtype=torch.float64) for k, v in tuned["learned"].items()}
     for key in ("span_h", "span_v"):
