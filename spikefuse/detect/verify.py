@@ -15,8 +15,8 @@ the true drone's (within ``max(min_radius_px, 0.75 · the drone box's longer sid
 negative when it is more than ``negative_radius_px`` away or the frame has no drone (the boxes
 in between are left out); the true drone boxes (jittered) are positives, and the labelled
 airplanes, birds and helicopters — whole, and parts of them (:func:`part_box`: a head-on
-airliner's wing or nose is the detector's usual false drone) — negatives. ``train/train_verifier.py`` mines and trains
-(:class:`spikefuse.lit.VerifierModule`).
+airliner's wing or nose is the detector's usual false drone) — negatives.
+``train/train_verifier.py`` mines and trains (:class:`spikefuse.lit.VerifierModule`).
 
 Files (:func:`save_verifier` / :func:`load_verifier`) are plain dicts read with
 ``torch.load(..., weights_only=True)``.
