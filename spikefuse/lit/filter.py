@@ -37,7 +37,9 @@ ended with 167 outputs (97.6 % within 50 px), 33 (21 %) and 71 (24 %); with ``lr
 outputs (90.2 %) after 100 steps, 393 (91.4 %) after 200 and 208 (70.2 %) after 300, and the
 sparse forest went silent; with ``lr = 0.003`` (the default) 627 outputs (96.8 %) after 300
 steps, and on a validation run the metrics held steady. Select the checkpoint on validation
-recordings (``val/f1``, the default monitor of ``train/train.py``).
+recordings (``val/f1``, the default monitor of ``train/train.py``; to beat the calibrated
+filter's accuracy, ``eval/finetune_filter.py`` keeps the most accurate validation state whose
+hit rate is at least the start's, on four validation runs — see ``train/README.md``).
 
 Constraints (DESIGN.md, "Learnable form") hold throughout: the module applies them in every
 forward pass (kernels ``max(raw, 0)`` on their fixed ``s`` taps, tables
