@@ -12,7 +12,8 @@ frame, whole frames) and prints, per score threshold:
 - per distance bin (close / medium / distant) of the latter;
 - ``false drone``: frames of bird / airplane / helicopter videos called "drone".
 
-Choosing a threshold on these same frames and quoting them is optimistic: the layout has no
+With the shipped detector its shipped verifier is used (``--verifier none``: the detector
+alone). Choosing a threshold on these same frames and quoting them is optimistic: the layout has no
 separate test split. Example::
 
     python eval/detector_thresholds.py runs/detector/version_2/checkpoints/last.ckpt
@@ -55,9 +56,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--stride", type=int, default=30, help="every N-th labelled frame (30)")
     p.add_argument("--radius", type=float, default=50.0, help="centre radius, px (50)")
     p.add_argument("--thresholds", type=float, nargs="+", default=list(THRESHOLDS))
-    p.add_argument("--verifier", default=None,
-                   help="a box verifier file (spikefuse.detect.verify): score each frame by "
-                        "the best verified box among the detector's --top-k")
+    p.add_argument("--verifier", default="auto",
+                   help="the detector's second stage (spikefuse.detect.verify): auto (the "
+                        "shipped verifier with the shipped detector), none, or a verifier "
+                        "file; each frame is scored by the best verified box of the top-k")
     p.add_argument("--top-k", type=int, default=5, help="verifier candidates per frame (5)")
     args = p.parse_args(argv)
 
@@ -77,11 +79,11 @@ def main(argv: list[str] | None = None) -> int:
     else:
         model = load_detector(None, ckpt)
     model.eval()
-    verifier = None
-    if args.verifier is not None:
-        from spikefuse.detect.verify import load_verifier, verify_output
+    from spikefuse.detect.infer import resolve_verifier
+    from spikefuse.detect.verify import load_verifier, verify_output
 
-        verifier = load_verifier(args.verifier)
+    vpath = resolve_verifier(args.verifier, ckpt)
+    verifier = None if vpath is None else load_verifier(vpath)
     dm = DroneVideoDataModule(root=args.root, batch_size=4, num_workers=0,
                               eval_frame_stride=args.stride, augment=False)
     dm.setup("validate")
@@ -98,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
                                 DISTANCE_BINS[d] if 0 <= d < len(DISTANCE_BINS) else None))
     first = called_metrics(records, 0.5, DISTANCE_BINS)
     if verifier is not None:
-        print(f"verified by {args.verifier} (top {args.top_k} boxes; score "
+        print(f"verified by {vpath} (top {args.top_k} boxes; score "
               f"sqrt(detector · verifier))")
     print(f"{ckpt}: {int(first['drone_frames'])} frames with a drone, "
           f"{int(first['negative_frames'])} bird/airplane/helicopter frames "

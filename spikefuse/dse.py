@@ -329,17 +329,20 @@ def _detector(name: str):
     """``(detect(rgb) -> Detection | None, label)``; ``None`` for the oracle."""
     if name == "oracle":
         return None, "oracle"
-    from spikefuse.detect.infer import FrameDetector, default_checkpoint
+    from spikefuse.detect.infer import FrameDetector, default_checkpoint, resolve_verifier
 
     path = default_checkpoint() if name == "default" else Path(name)
-    det = FrameDetector.from_checkpoint(path, threads=1)
-    return det, detector_label(name, path)
+    verifier = resolve_verifier("auto", path)
+    det = FrameDetector.from_checkpoint(path, threads=1, verifier=verifier)
+    return det, detector_label(name, path, verifier)
 
 
-def detector_label(name: str, path: Path) -> str:
-    """The cache label of a detector: its name and a hash of the checkpoint's bytes (so a
-    retrained checkpoint at the same path is never served the old one's detections)."""
-    digest = hashlib.sha1(Path(path).read_bytes()).hexdigest()[:8]
+def detector_label(name: str, path: Path, verifier: Path | None = None) -> str:
+    """The cache label of a detector: its name and a hash of the checkpoint's bytes and its
+    verifier's (so a retrained checkpoint at the same path is never served the old one's
+    detections)."""
+    data = Path(path).read_bytes() + (b"" if verifier is None else Path(verifier).read_bytes())
+    digest = hashlib.sha1(data).hexdigest()[:8]
     return f"{Path(name).stem if name != 'default' else name}-{digest}"
 
 

@@ -14,7 +14,11 @@ file and renamed when complete.
 
 Without ``--checkpoint`` it uses the shipped default detector
 (:data:`spikefuse.detect.infer.DEFAULT_CHECKPOINT`); when that file is missing the command says
-how to train one — it never runs randomly initialised weights.
+how to train one — it never runs randomly initialised weights. With the shipped detector the
+box and score are those of its second stage (``--verifier auto``, the default: the best of the
+top five drone boxes by ``sqrt(score · verifier probability)``,
+:mod:`spikefuse.detect.verify`); ``--verifier none`` gives the detector's top box alone,
+``--verifier FILE`` another verifier.
 """
 
 from __future__ import annotations
@@ -48,6 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-video", action="store_true", help="do not write the video")
     parser.add_argument("--score-threshold", type=float, default=0.5,
                         help="a drone box counts as present at or above this score (0.5)")
+    parser.add_argument("--verifier", default="auto",
+                        help="second stage: auto (the shipped verifier with the shipped "
+                             "detector), none, or a verifier file")
     parser.add_argument("--max-frames", type=int, default=None, help="stop after this many")
     parser.add_argument("--start-frame", type=int, default=0, help="first frame (0)")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
@@ -121,7 +128,8 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from spikefuse.detect import load_detector
-    from spikefuse.detect.infer import best_drone_box
+    from spikefuse.detect.infer import best_drone_box, resolve_verifier
+    from spikefuse.detect.verify import load_verifier, verify_output
     from spikefuse.events.labels import frame_times_us
     from spikefuse.events.video import iter_video_frames, probe_video
 
@@ -129,6 +137,8 @@ def run(args: argparse.Namespace) -> int:
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     model = load_detector(args.model, ckpt).eval()
+    vpath = resolve_verifier(args.verifier, ckpt)
+    verifier = None if vpath is None else load_verifier(vpath)
 
     n = n_present = 0
     busy = 0.0
@@ -145,6 +155,8 @@ def run(args: argparse.Namespace) -> int:
                     image = torch.from_numpy(rgb).permute(2, 0, 1).float().div_(255.0)
                     t0 = time.perf_counter()
                     output = model([image])[0]
+                    if verifier is not None:
+                        output = verify_output(output, image, verifier)
                     busy += time.perf_counter() - t0
                     score, xyxy = best_drone_box(output)
                     box = None if xyxy is None else (xyxy[0], xyxy[1], xyxy[2] - xyxy[0],
@@ -166,7 +178,8 @@ def run(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - start
     fps = n / busy if busy > 0 else float("nan")
     print(f"{src.name}: {n} frames, drone present (score ≥ {args.score_threshold}) in "
-          f"{n_present / n:.1%}; model {type(model).__name__} from {ckpt}")
+          f"{n_present / n:.1%}; model {type(model).__name__} from {ckpt}"
+          + ("" if vpath is None else f", verified by {vpath.name}"))
     print(f"detector: {fps:.2f} frames/s (model only), {wall:.2f} s in all")
     print(f"wrote {out_path}" + (f" and {video_path}" if video_path is not None else ""))
     return 0

@@ -40,6 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "labels/<name>.csv when present)")
     parser.add_argument("--detector", default=None,
                         help="detector checkpoint (default: the shipped one)")
+    parser.add_argument("--verifier", default="auto",
+                        help="the detector's second stage: auto (the shipped verifier with the "
+                             "shipped detector), none, or a verifier file")
     parser.add_argument("--score-threshold", type=float, default=0.5,
                         help="a drone box counts at or above this score (0.5)")
     parser.add_argument("--cnn-latency-ms", type=float, default=None,
@@ -184,7 +187,8 @@ def run(args: argparse.Namespace) -> int:
     if args.max_frames is not None and args.max_frames < 1:
         raise ValueError("--max-frames must be ≥ 1")
 
-    detector = FrameDetector.from_checkpoint(args.detector, args.score_threshold)
+    detector = FrameDetector.from_checkpoint(args.detector, args.score_threshold,
+                                             verifier=args.verifier)
     fusion = fusion_config(args)
     start = time.perf_counter()
     with _open_input(args) as rec:

@@ -1,8 +1,11 @@
 """Running a detector on frames: the top drone box per frame, the shipped default, latency.
 
 The shipped default detector is ``spikefuse/detect/checkpoints/fcos_tiny_default.pt`` (a
-:func:`~spikefuse.detect.save_detector` file, trained by ``configs/detector/default.yaml``);
-:func:`default_checkpoint` finds it and says how to make one when it is missing.
+:func:`~spikefuse.detect.save_detector` file, trained by ``configs/detector/default.yaml``)
+with its second stage ``verifier_default.pt`` (a :class:`~spikefuse.detect.verify.BoxVerifier`
+trained on that detector's boxes by ``train/train_verifier.py``); :func:`default_checkpoint`
+finds the detector and says how to make one when it is missing, :func:`resolve_verifier`
+decides which verifier goes with a detector.
 """
 
 from __future__ import annotations
@@ -23,6 +26,13 @@ DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "fcos_tin
 TRAIN_COMMAND = "python train/train.py fit --config configs/detector/default.yaml"
 """The command that trains the default detector (see the config's header for the data)."""
 
+DEFAULT_VERIFIER = DEFAULT_CHECKPOINT.parent / "verifier_default.pt"
+"""The shipped detector's second stage (mined on its boxes)."""
+
+VERIFIER_COMMAND = ("python train/train_verifier.py --out runs/verifier "
+                    "--save spikefuse/detect/checkpoints/verifier_default.pt")
+"""The command that trains the default verifier."""
+
 
 def default_checkpoint() -> Path:
     """The shipped default detector's file.
@@ -34,6 +44,38 @@ def default_checkpoint() -> Path:
         return DEFAULT_CHECKPOINT
     raise ValueError(f"the default detector checkpoint {DEFAULT_CHECKPOINT} is missing; train "
                      f"one with\n  {TRAIN_COMMAND}\nand pass it with --detector/--checkpoint")
+
+
+def resolve_verifier(verifier: str | Path | None, detector: str | Path | None) -> Path | None:
+    """The verifier file to use with a detector.
+
+    Args:
+        verifier: ``"auto"`` (the shipped verifier with the shipped detector, none with
+            another: a verifier is trained on one detector's boxes), ``"none"`` / ``None``
+            (none), or a verifier file.
+        detector: the detector's checkpoint (``None``: the shipped one).
+
+    Returns:
+        The file, or ``None``.
+
+    Raises:
+        ValueError: when the file is missing (for ``"auto"``: the shipped one, saying how to
+            train it).
+    """
+    if verifier is None or str(verifier) == "none":
+        return None
+    if str(verifier) == "auto":
+        shipped = detector is None or Path(detector).resolve() == DEFAULT_CHECKPOINT.resolve()
+        if not shipped:
+            return None
+        if not DEFAULT_VERIFIER.is_file():
+            raise ValueError(f"the default verifier {DEFAULT_VERIFIER} is missing; train it "
+                             f"with\n  {VERIFIER_COMMAND}\nor pass --verifier none")
+        return DEFAULT_VERIFIER
+    path = Path(verifier)
+    if not path.is_file():
+        raise ValueError(f"verifier file {path} does not exist")
+    return path
 
 
 def best_drone_box(output: dict) -> tuple[float, tuple[float, float, float, float] | None]:
@@ -99,15 +141,17 @@ class FrameDetector:
 
     @classmethod
     def from_checkpoint(cls, path: str | Path | None = None, score_threshold: float = 0.5,
-                        threads: int | None = None, verifier: str | Path | None = None,
+                        threads: int | None = None, verifier: str | Path | None = "auto",
                         top_k: int = 5) -> FrameDetector:
-        """Loads a checkpoint (``None``: the shipped default) and, when given, a verifier
-        file (:func:`~spikefuse.detect.verify.load_verifier`), safely (``weights_only``)."""
+        """Loads a checkpoint (``None``: the shipped default) and its verifier
+        (:func:`resolve_verifier`: by default the shipped one with the shipped detector),
+        safely (``weights_only``)."""
         from spikefuse.detect.verify import load_verifier
 
+        vpath = resolve_verifier(verifier, path)
         return cls(load_detector(None, default_checkpoint() if path is None else path),
                    score_threshold, threads,
-                   None if verifier is None else load_verifier(verifier), top_k)
+                   None if vpath is None else load_verifier(vpath), top_k)
 
     def __call__(self, rgb: np.ndarray) -> Detection:
         """Detects on one uint8 ``(H, W, 3)`` RGB frame."""
@@ -145,5 +189,6 @@ class FrameDetector:
         return float(np.median(times))
 
 
-__all__ = ["DEFAULT_CHECKPOINT", "DRONE_LABEL", "TRAIN_COMMAND", "FrameDetector",
-           "best_drone_box", "default_checkpoint", "rgb_to_tensor"]
+__all__ = ["DEFAULT_CHECKPOINT", "DEFAULT_VERIFIER", "DRONE_LABEL", "TRAIN_COMMAND",
+           "VERIFIER_COMMAND", "FrameDetector", "best_drone_box", "default_checkpoint",
+           "resolve_verifier", "rgb_to_tensor"]

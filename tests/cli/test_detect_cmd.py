@@ -151,3 +151,29 @@ def test_best_drone_box_ignores_background_label():
              "labels": torch.zeros(0, dtype=torch.int64)}
     score, box = best_drone_box(empty)
     assert box is None and np.isnan(score)
+
+
+def test_verifier_file_rescores_the_boxes(tmp_path, video, checkpoint, capsys):
+    from spikefuse.detect.verify import BoxVerifier, save_verifier
+
+    v = BoxVerifier(crop_size=16, width=2)
+    with torch.no_grad():
+        for p in v.parameters():
+            p.zero_()
+        v.head.bias.fill_(float(np.log(0.25 / 0.75)))  # every crop: probability 0.25
+    vfile = save_verifier(v, tmp_path / "v.pt")
+    plain, verified = tmp_path / "plain.csv", tmp_path / "verified.csv"
+    for out, extra in ((plain, ["--verifier", "none"]), (verified, ["--verifier", str(vfile)])):
+        assert _run([str(video), "--checkpoint", str(checkpoint), "--out", str(out),
+                     "--no-video", "--score-threshold", "0", *extra]) == 0
+    with plain.open() as a, verified.open() as b:
+        rows_a, rows_b = list(csv.reader(a))[1:], list(csv.reader(b))[1:]
+    scored = [(float(ra[7]), float(rb[7])) for ra, rb in zip(rows_a, rows_b, strict=True)
+              if ra[7] and float(ra[7]) >= 0.05]  # the verifier's candidates
+    assert scored
+    for s, sv in scored:  # equal probabilities: the top box, score sqrt(s · 0.25)
+        assert sv == pytest.approx(np.sqrt(s * 0.25), abs=2e-4)
+    assert "verified by v.pt" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="does not exist"):
+        _run([str(video), "--checkpoint", str(checkpoint), "--out", str(tmp_path / "x.csv"),
+              "--no-video", "--verifier", str(tmp_path / "missing.pt")])

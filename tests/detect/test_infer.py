@@ -56,3 +56,23 @@ def test_default_checkpoint_missing_says_how_to_train(tmp_path, monkeypatch):
     monkeypatch.setattr(infer, "DEFAULT_CHECKPOINT", tmp_path / "absent.pt")
     with pytest.raises(ValueError, match="configs/detector/default.yaml"):
         default_checkpoint()
+
+
+def test_resolve_verifier_pairs_the_shipped_verifier_with_the_shipped_detector(tmp_path):
+    from spikefuse.detect.infer import DEFAULT_CHECKPOINT, DEFAULT_VERIFIER, resolve_verifier
+
+    assert resolve_verifier("auto", None) == DEFAULT_VERIFIER
+    assert resolve_verifier("auto", DEFAULT_CHECKPOINT) == DEFAULT_VERIFIER
+    assert resolve_verifier("auto", tmp_path / "mine.pt") is None  # another detector: none
+    assert resolve_verifier("none", None) is None and resolve_verifier(None, None) is None
+    assert resolve_verifier(DEFAULT_VERIFIER, tmp_path / "mine.pt") == DEFAULT_VERIFIER
+    with pytest.raises(ValueError, match="does not exist"):
+        resolve_verifier(tmp_path / "missing.pt", None)
+
+
+def test_shipped_detector_comes_with_its_verifier():
+    from spikefuse.detect.verify import BoxVerifier
+
+    det = FrameDetector.from_checkpoint()
+    assert isinstance(det.verifier, BoxVerifier) and not det.verifier.training
+    assert FrameDetector.from_checkpoint(verifier="none").verifier is None
