@@ -9,7 +9,9 @@ Every run is a closed-loop chase (:func:`spikefuse.sim.chase.run_chase`). Rows g
 (per world and mode: time in view, escapes, accuracy, tracking accuracy, throughput, latency),
 ``paths_<world>.png`` / ``distance_<world>.png`` (Fig. 6-like, one trajectory and seed) and
 ``accuracy_latency.png`` (Fig. 7-like, every run) are written. ``--jobs`` runs chases in
-parallel processes (each with one torch thread).
+parallel processes (each with one torch thread). The CNN is the shipped detector alone
+(``--verifier none``, the default here): with its verifier, trained on real videos, the
+CNN-only chases kept the prey in view less in the dense forest (README).
 """
 
 from __future__ import annotations
@@ -49,7 +51,8 @@ def _one(job: dict) -> tuple[dict, dict]:
     else:
         from spikefuse.detect.infer import FrameDetector
 
-        detect, oracle = FrameDetector.from_checkpoint(job["detector"]), False
+        detect, oracle = FrameDetector.from_checkpoint(job["detector"],
+                                                       verifier=job["verifier"]), False
     sim = SimConfig(world=job["world"], seconds=job["seconds"], width=job["size"][0],
                     height=job["size"][1], seed=job["seed"],
                     trajectory=TrajectoryConfig(kind=job["trajectory"],
@@ -131,6 +134,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--prey-distance", type=float, default=6.0, help="start distance, m (6)")
     p.add_argument("--detector", default=None, help="checkpoint (default: the shipped one)")
     p.add_argument("--oracle", action="store_true", help="ground truth as the CNN")
+    p.add_argument("--verifier", default="none",
+                   help="the detector's second stage: none (the default here: the "
+                   "verifier, trained on real videos, rejects many simulated "
+                   "dense-forest drones), auto, or a verifier file")
     p.add_argument("--cnn-latency-ms", type=float, default=None,
                    help="CNN latency (default: the detector's, measured once here)")
     p.add_argument("--hist-bin", type=int, default=10,
@@ -145,6 +152,7 @@ def main(argv: list[str] | None = None) -> int:
 
     settings = {"seconds": args.seconds, "size": [w, h], "prey_speed": args.prey_speed,
                 "prey_distance": args.prey_distance, "detector": args.detector,
+                "verifier": args.verifier,
                 "oracle": args.oracle, "cnn_latency_ms": args.cnn_latency_ms,
                 "hist_bin": args.hist_bin}
     settings_path = out / "settings.json"
@@ -165,7 +173,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         from spikefuse.detect.infer import FrameDetector
 
-        latency_ms = FrameDetector.from_checkpoint(args.detector, threads=1) \
+        latency_ms = FrameDetector.from_checkpoint(args.detector, threads=1,
+                                                   verifier=args.verifier) \
             .measure_latency_ms((w, h))
         how = "measured here, 1 thread"
         measured = latency_ms
@@ -190,7 +199,8 @@ def main(argv: list[str] | None = None) -> int:
                                  "mode": mode, "seconds": args.seconds, "size": (w, h),
                                  "prey_speed": args.prey_speed,
                                  "prey_distance": args.prey_distance, "oracle": args.oracle,
-                                 "detector": args.detector, "latency_ms": latency_ms,
+                                 "detector": args.detector, "verifier": args.verifier,
+                                 "latency_ms": latency_ms,
                                  "hist_bin": args.hist_bin})
     print(f"{len(jobs)} chases to run ({len(done)} already in {csv_path})")
     fields = [*ROW_COLUMNS, "wall_s"]

@@ -44,6 +44,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--detector", default=None, help="detector checkpoint (the shipped one)")
     parser.add_argument("--oracle", action="store_true",
                         help="use the ground truth as the CNN (no checkpoint needed)")
+    parser.add_argument("--verifier", default="none",
+                        help="the detector's second stage: none (the default here: the "
+                        "verifier, trained on real videos, rejects many simulated "
+                        "dense-forest drones), auto, or a verifier file")
     parser.add_argument("--cnn-latency-ms", type=float, default=None,
                         help="CNN latency (default: the detector's, measured on this host)")
     parser.add_argument("--hist-bin", type=int, default=10,
@@ -103,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
         from spikefuse.detect.infer import FrameDetector, default_checkpoint
 
         ckpt = Path(args.detector) if args.detector else default_checkpoint()
-        detect = FrameDetector.from_checkpoint(ckpt)
+        detect = FrameDetector.from_checkpoint(ckpt, verifier=args.verifier)
         oracle, what = False, f"{ckpt.name}"
         if args.cnn_latency_ms is None:
             latency_ms = detect.measure_latency_ms((width, height))
