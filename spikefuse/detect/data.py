@@ -214,6 +214,25 @@ def target_drone_boxes(target: dict[str, torch.Tensor]) -> torch.Tensor:
     return target["boxes"] if labels is None else target["boxes"][labels == DRONE_LABEL]
 
 
+def photometric_jitter(img: torch.Tensor, rng: np.random.Generator, brightness: float,
+                       contrast: float) -> torch.Tensor:
+    """Contrast ``U(1 − c, 1 + c)`` about the image mean, then brightness ``U(−b, b)`` added,
+    clamped to ``[0, 1]`` (draws contrast, then brightness, from ``rng``).
+
+    Args:
+        img: ``(3, H, W)`` float in ``[0, 1]``.
+        rng: the generator.
+        brightness: amplitude ``b``.
+        contrast: amplitude ``c``.
+
+    Returns:
+        The jittered image (a new tensor).
+    """
+    c = rng.uniform(1 - contrast, 1 + contrast)
+    b = rng.uniform(-brightness, brightness)
+    return ((img - img.mean()) * c + img.mean() + b).clamp_(0.0, 1.0)
+
+
 def random_crop(img: torch.Tensor, boxes: np.ndarray, size: tuple[int, int],
                 object_prob: float, rng: np.random.Generator,
                 focus: np.ndarray | None = None) -> tuple[torch.Tensor, np.ndarray]:
@@ -437,9 +456,7 @@ class DroneFrameDataset(Dataset):
                 focus = np.array([w - focus[2], focus[1], w - focus[0], focus[3]])
                 boxes = np.stack([w - boxes[:, 2], boxes[:, 1], w - boxes[:, 0], boxes[:, 3]],
                                  axis=1) if len(boxes) else boxes
-            c = rng.uniform(1 - self.contrast, 1 + self.contrast)
-            b = rng.uniform(-self.brightness, self.brightness)
-            img = ((img - img.mean()) * c + img.mean() + b).clamp_(0.0, 1.0)
+            img = photometric_jitter(img, rng, self.brightness, self.contrast)
             if self.crop_size is not None:
                 img, boxes = random_crop(img, boxes, self.crop_size, self.crop_object_prob, rng,
                                          focus=focus)

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from spikefuse.detect.verify import load_verifier, verify_output
 from spikefuse.detect.zoo import DRONE_LABEL, load_detector
 from spikefuse.fusion.timeline import Detection
 
@@ -146,8 +147,6 @@ class FrameDetector:
         """Loads a checkpoint (``None``: the shipped default) and its verifier
         (:func:`resolve_verifier`: by default the shipped one with the shipped detector),
         safely (``weights_only``)."""
-        from spikefuse.detect.verify import load_verifier
-
         vpath = resolve_verifier(verifier, path)
         return cls(load_detector(None, default_checkpoint() if path is None else path),
                    score_threshold, threads,
@@ -163,8 +162,6 @@ class FrameDetector:
                 image = rgb_to_tensor(rgb)
                 out = self.model([image])[0]
                 if self.verifier is not None:
-                    from spikefuse.detect.verify import verify_output
-
                     out = verify_output(out, image, self.verifier, self.top_k)
         finally:
             if self.threads is not None:

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from spikefuse.detect.data import photometric_jitter
 from spikefuse.detect.verify import BoxVerifier
 
 
@@ -57,9 +58,7 @@ class CropDataset(Dataset):
             rng = np.random.default_rng((self.seed, self.epoch, int(index)))
             if rng.random() < 0.5:
                 x = torch.flip(x, dims=(2,))
-            c = 1 + rng.uniform(-self.contrast, self.contrast)
-            b = rng.uniform(-self.brightness, self.brightness)
-            x = ((x - x.mean()) * c + x.mean() + b).clamp(0, 1)
+            x = photometric_jitter(x, rng, self.brightness, self.contrast)
         return x, self.labels[index]
 
 
