@@ -22,19 +22,26 @@ Per model of :data:`spikefuse.detect.DETECTOR_NAMES` on one 640×512 RGB frame, 
     layers, output-stationary dataflow, 16×16 array, SRAM 128 kB ifmap + 64 kB filter + 64 kB
     ofmap = 256 kB, user interface bandwidth ``--scalesim-bandwidth`` words/cycle; its total
     cycles (compute + stalls, ``COMPUTE_REPORT.csv``) summed over layers, each distinct GEMM
-    simulated once. SCALE-Sim builds cycle-level operand traces, so large models take long:
-    only ``--scalesim-models`` are simulated (default ``fcos_tiny``); ``-`` elsewhere.
+    simulated once, whole. SCALE-Sim builds cycle-level operand traces — a few thousand
+    simulated cycles per second on this project's CPU machine, printed per layer — so only
+    ``--scalesim-models`` are simulated (default ``fcos_tiny``, ~10⁷ cycles); ``-`` elsewhere.
+    ``--scalesim-cache FILE`` keeps every simulated layer's cycles in a JSON file (written after
+    each layer), so an interrupted run resumes and later runs reuse it. Simulating a slice of a
+    layer and scaling it by its folds is *not* offered: against whole-layer runs it was off by
+    −72 … +49 % (SCALE-Sim's stalls depend on whether the whole layer's operands fit the SRAM).
 
 Backbone-only ops (pooling, activations, NMS, RoIAlign, post-processing) are not in either
 estimate. Usage::
 
     python eval/detector_latency.py [--models fcos_tiny ssdlite320_mobilenet_v3_large]
         [--repeats 5] [--threads 2] [--scalesim-models fcos_tiny]
+        [--scalesim-cache runs/scalesim_cycles.json]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import shutil
@@ -173,40 +180,83 @@ def patch_scalesim_for_numpy2() -> None:
         mod.max = _scalar_max
 
 
-def scalesim_cycles(gemms, bandwidth: int, cache: dict) -> int:
-    """Total SCALE-Sim cycles of the GEMMs (each distinct shape simulated once, cached)."""
+def run_scalesim(shapes, bandwidth: int) -> dict[tuple[int, int, int], int]:
+    """SCALE-Sim's total cycles of each ``(M, N, K)`` GEMM (one topology run)."""
     import contextlib
     import io
 
     from scalesim.scale_sim import scalesim
 
     patch_scalesim_for_numpy2()
+    shapes = sorted(set(shapes))
+    work = Path(tempfile.mkdtemp(prefix="scalesim-"))
+    try:
+        cfg = work / "zynq.cfg"
+        cfg.write_text(_SCALESIM_CFG.format(array=ARRAY, bw=bandwidth, **SRAM_KB))
+        topo = work / "layers.csv"
+        lines = ["Layer, M, N, K,"]
+        lines += [f"L{i}, {m}, {n}, {k}," for i, (m, n, k) in enumerate(shapes)]
+        topo.write_text("\n".join(lines) + "\n")
+        layout = work / "layout.csv"  # required file; unused with custom layouts off
+        layout.write_text("Layer name,\n")
+        sim = scalesim(save_disk_space=True, verbose=False, config=str(cfg),
+                       topology=str(topo), layout=str(layout), input_type_gemm=True)
+        with contextlib.redirect_stdout(io.StringIO()):
+            sim.run_scale(top_path=str(work))
+        report = next(work.rglob("COMPUTE_REPORT.csv"))
+        rows = [r.split(",") for r in report.read_text().strip().splitlines()[1:]]
+        if len(rows) != len(shapes):
+            raise RuntimeError(f"SCALE-Sim reported {len(rows)} layers for {len(shapes)}")
+        return {shape: int(float(row[1])) for shape, row in zip(shapes, rows, strict=True)}
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
 
-    todo = sorted({(m, n, k) for m, n, k, _ in gemms} - set(cache))
-    if todo:
-        work = Path(tempfile.mkdtemp(prefix="scalesim-"))
-        try:
-            cfg = work / "zynq.cfg"
-            cfg.write_text(_SCALESIM_CFG.format(array=ARRAY, bw=bandwidth, **SRAM_KB))
-            topo = work / "layers.csv"
-            lines = ["Layer, M, N, K,"]
-            lines += [f"L{i}, {m}, {n}, {k}," for i, (m, n, k) in enumerate(todo)]
-            topo.write_text("\n".join(lines) + "\n")
-            layout = work / "layout.csv"  # required file; unused with custom layouts off
-            layout.write_text("Layer name,\n")
-            sim = scalesim(save_disk_space=True, verbose=False, config=str(cfg),
-                           topology=str(topo), layout=str(layout), input_type_gemm=True)
-            with contextlib.redirect_stdout(io.StringIO()):
-                sim.run_scale(top_path=str(work))
-            report = next(work.rglob("COMPUTE_REPORT.csv"))
-            rows = [r.split(",") for r in report.read_text().strip().splitlines()[1:]]
-            if len(rows) != len(todo):
-                raise RuntimeError(f"SCALE-Sim reported {len(rows)} layers for {len(todo)}")
-            for shape, row in zip(todo, rows, strict=True):
-                cache[shape] = int(float(row[1]))  # Total Cycles
-        finally:
-            shutil.rmtree(work, ignore_errors=True)
+
+def scalesim_cycles(gemms, bandwidth: int, cache: dict, simulate=None, on_layer=None) -> int:
+    """Total SCALE-Sim cycles of the ``(M, N, K, repeats)`` GEMMs.
+
+    Args:
+        gemms: from :func:`gemm_layers`.
+        bandwidth: interface bandwidth, words/cycle.
+        cache: ``(M, N, K)`` → cycles, filled in place; shapes in it are not simulated again.
+        simulate: ``shapes, bandwidth → {shape: cycles}`` (default :func:`run_scalesim`).
+        on_layer: called as ``on_layer(shape, cycles, seconds)`` after each simulated shape
+            (smallest first, so an interrupted run keeps the most layers).
+    """
+    simulate = run_scalesim if simulate is None else simulate
+    todo = sorted({(m, n, k) for m, n, k, _ in gemms} - set(cache),
+                  key=lambda s: analytic_cycles([(*s, 1)]))
+    for shape in todo:
+        t0 = time.perf_counter()
+        cache[shape] = int(simulate([shape], bandwidth)[shape])
+        if on_layer is not None:
+            on_layer(shape, cache[shape], time.perf_counter() - t0)
     return sum(cache[(m, n, k)] * g for m, n, k, g in gemms)
+
+
+def load_cycle_cache(path: Path | None, bandwidth: int) -> dict:
+    """The cycles cached in ``path`` for this array, SRAM and bandwidth (empty if none)."""
+    if path is None or not path.is_file():
+        return {}
+    data = json.loads(path.read_text())
+    if data.get("setting") != _cache_setting(bandwidth):
+        raise ValueError(f"{path} holds SCALE-Sim cycles of another setting "
+                         f"({data.get('setting')}); give another --scalesim-cache")
+    return {tuple(int(v) for v in key.split(",")): int(c) for key, c in data["cycles"].items()}
+
+
+def save_cycle_cache(path: Path, bandwidth: int, cache: dict) -> None:
+    """Writes ``cache`` to ``path`` (via a temporary file, so a kill never truncates it)."""
+    data = {"setting": _cache_setting(bandwidth),
+            "cycles": {",".join(map(str, k)): v for k, v in sorted(cache.items())}}
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    tmp.replace(path)
+
+
+def _cache_setting(bandwidth: int) -> dict:
+    return {"array": ARRAY, "sram_kb": SRAM_KB, "bandwidth": bandwidth, "dataflow": "os",
+            "scalesim": "3"}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -220,6 +270,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="models to simulate with SCALE-Sim (slow on big models); none: skip")
     p.add_argument("--scalesim-bandwidth", type=int, default=10,
                    help="SCALE-Sim interface bandwidth, words/cycle (10)")
+    p.add_argument("--scalesim-cache", type=Path, default=None,
+                   help="JSON file of simulated layers' cycles, read and written per layer")
     args = p.parse_args(argv)
     if args.repeats < 5:
         p.error("--repeats must be ≥ 5")
@@ -246,7 +298,17 @@ def main(argv: list[str] | None = None) -> int:
               f"{'analytic ms':>12s} {'SCALE-Sim ms':>13s} {'sim s':>6s}")
     print(header)
     print("-" * len(header))
-    cache: dict = {}
+    try:
+        cache = load_cycle_cache(args.scalesim_cache, args.scalesim_bandwidth)
+    except (ValueError, KeyError, json.JSONDecodeError) as exc:
+        p.error(f"--scalesim-cache: {exc}")
+
+    def on_layer(shape, cycles, seconds):
+        print(f"# SCALE-Sim {shape}: {cycles} cycles in {seconds:.0f} s "
+              f"({cycles / max(seconds, 1e-9):.0f} cycles/s)", file=sys.stderr, flush=True)
+        if args.scalesim_cache is not None:
+            save_cycle_cache(args.scalesim_cache, args.scalesim_bandwidth, cache)
+
     for name in args.models:
         model = build_detector(name).eval()
         params = count_parameters(model)
@@ -258,7 +320,8 @@ def main(argv: list[str] | None = None) -> int:
         if have_scalesim and name in (args.scalesim_models or []):
             t0 = time.perf_counter()
             try:
-                cycles = scalesim_cycles(gemms, args.scalesim_bandwidth, cache)
+                cycles = scalesim_cycles(gemms, args.scalesim_bandwidth, cache,
+                                         on_layer=on_layer)
                 sim_ms = f"{cycles / (args.clock_mhz * 1e3):.1f}"
             except Exception as exc:  # e.g. scalesim 3.0.0 fails under numpy 2
                 print(f"# SCALE-Sim failed on {name}: {type(exc).__name__}: {exc}",

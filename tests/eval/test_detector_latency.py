@@ -1,0 +1,74 @@
+"""eval/detector_latency.py: the GEMM lowering, the analytic cycle count and the SCALE-Sim
+bookkeeping (with a stand-in simulator: the real one is too slow for a test)."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+from pathlib import Path
+
+import pytest
+import torch
+from torch import nn
+
+SCRIPT = Path(__file__).resolve().parents[2] / "eval" / "detector_latency.py"
+
+
+@pytest.fixture(scope="module")
+def lat():
+    spec = importlib.util.spec_from_file_location("eval_detector_latency", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_scalesim_cycles_sums_repeats_and_caches(lat):
+    calls = []
+
+    def fake_simulate(shapes, bandwidth):
+        calls.append(list(shapes))
+        return {(m, n, k): m * n + k + bandwidth for m, n, k in shapes}
+
+    seen = []
+    cache: dict = {}
+    gemms = [(1000, 100, 27, 1), (1000, 100, 27, 3), (40, 8, 9, 2)]
+    total = lat.scalesim_cycles(gemms, 10, cache, simulate=fake_simulate,
+                                on_layer=lambda shape, c, s: seen.append((shape, c)))
+    assert total == (1000 * 100 + 27 + 10) * (1 + 3) + (40 * 8 + 9 + 10) * 2
+    # one shape per run, the cheapest first, each reported
+    assert calls == [[(40, 8, 9)], [(1000, 100, 27)]]
+    assert seen == [((40, 8, 9), 339), ((1000, 100, 27), 100037)]
+    assert lat.scalesim_cycles(gemms, 10, cache, simulate=fake_simulate) == total
+    assert len(calls) == 2  # the second model reuses the cache
+
+
+def test_cycle_cache_round_trip_and_setting_check(lat, tmp_path):
+    path = tmp_path / "cycles.json"
+    assert lat.load_cycle_cache(path, 10) == {}
+    lat.save_cycle_cache(path, 10, {(64, 32, 27): 1234, (1, 2, 3): 5})
+    assert lat.load_cycle_cache(path, 10) == {(64, 32, 27): 1234, (1, 2, 3): 5}
+    with pytest.raises(ValueError, match="another setting"):
+        lat.load_cycle_cache(path, 20)
+    assert not (tmp_path / "cycles.json.tmp").exists()
+
+
+class _TwoLayers(nn.Module):
+    """A detector-shaped module (takes a list of images) with one grouped conv and a linear."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.conv = nn.Conv2d(4, 8, 3, stride=2, padding=1, groups=2)
+        self.fc = nn.Linear(8, 5)
+
+    def forward(self, images):
+        x = torch.stack([torch.cat([im, im[:1]]) for im in images])  # 3 → 4 channels
+        y = self.conv(x)  # (1, 8, 5, 6)
+        return self.fc(y.mean(dim=(2, 3)))
+
+
+def test_gemm_layers_and_analytic_cycles(lat):
+    gemms = lat.gemm_layers(_TwoLayers(), torch.rand(3, 10, 12))
+    # conv: 5·6 = 30 output pixels, 8/2 channels per group, K = 3·3·(4/2), 2 groups
+    assert gemms == [(30, 4, 18, 2), (1, 5, 8, 1)]
+    expected = 2 * math.ceil(30 / 16) * 1 * (18 + 46) + 1 * 1 * (8 + 46)
+    assert lat.analytic_cycles(gemms) == expected
