@@ -49,6 +49,41 @@ def called_metrics(records: list[tuple], threshold: float, bins: tuple[str, ...]
     return out
 
 
+def score_frames(model, verifier, root: str | None, stride: int, radius: float = 50.0,
+                 top_k: int = 5) -> list[tuple]:
+    """Runs ``model`` (eval mode), verified by ``verifier`` when given, on every ``stride``-th
+    held-out frame of the drone-videos layout at ``root`` (``None``: the shared one).
+
+    Returns:
+        ``(score, hit, has_drone, negative, distance_bin)`` per frame, for
+        :func:`called_metrics`: the frame's (verified) top drone score (``-inf`` without a
+        box), whether that box's centre is within ``radius`` px of the true drone's, whether
+        the frame has a drone, whether it comes from a bird/airplane/helicopter video, and the
+        drone's distance bin name (``None`` without one).
+    """
+    import torch
+
+    from spikefuse.detect.data import DISTANCE_BINS, DroneVideoDataModule, target_drone_boxes
+    from spikefuse.detect.verify import verify_output
+    from spikefuse.lit.detector import top_drone_hit
+
+    dm = DroneVideoDataModule(root=root, batch_size=4, num_workers=0,
+                              eval_frame_stride=stride, augment=False)
+    dm.setup("validate")
+    records = []
+    with torch.no_grad():
+        for images, targets in dm.val_dataloader():
+            for image, pred, t in zip(images, model(images), targets, strict=True):
+                if verifier is not None:
+                    pred = verify_output(pred, image, verifier, top_k)
+                score, hit = top_drone_hit(pred, t, radius)
+                d = int(t.get("distance_bin", torch.tensor(-1)))
+                records.append((score, hit, target_drone_boxes(t).shape[0] > 0,
+                                bool(t.get("negative", torch.tensor(False))),
+                                DISTANCE_BINS[d] if 0 <= d < len(DISTANCE_BINS) else None))
+    return records
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("checkpoint", help="a DetectorModule .ckpt or an exported .pt")
@@ -65,9 +100,8 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    from spikefuse.detect.data import DISTANCE_BINS, DroneVideoDataModule, target_drone_boxes
+    from spikefuse.detect.data import DISTANCE_BINS
     from spikefuse.detect.zoo import load_detector
-    from spikefuse.lit.detector import top_drone_hit
 
     torch.set_num_threads(2)
     ckpt = Path(args.checkpoint)
@@ -80,24 +114,11 @@ def main(argv: list[str] | None = None) -> int:
         model = load_detector(None, ckpt)
     model.eval()
     from spikefuse.detect.infer import resolve_verifier
-    from spikefuse.detect.verify import load_verifier, verify_output
+    from spikefuse.detect.verify import load_verifier
 
     vpath = resolve_verifier(args.verifier, ckpt)
     verifier = None if vpath is None else load_verifier(vpath)
-    dm = DroneVideoDataModule(root=args.root, batch_size=4, num_workers=0,
-                              eval_frame_stride=args.stride, augment=False)
-    dm.setup("validate")
-    records = []
-    with torch.no_grad():
-        for images, targets in dm.val_dataloader():
-            for image, pred, t in zip(images, model(images), targets, strict=True):
-                if verifier is not None:
-                    pred = verify_output(pred, image, verifier, args.top_k)
-                score, hit = top_drone_hit(pred, t, args.radius)
-                d = int(t.get("distance_bin", torch.tensor(-1)))
-                records.append((score, hit, target_drone_boxes(t).shape[0] > 0,
-                                bool(t.get("negative", torch.tensor(False))),
-                                DISTANCE_BINS[d] if 0 <= d < len(DISTANCE_BINS) else None))
+    records = score_frames(model, verifier, args.root, args.stride, args.radius, args.top_k)
     first = called_metrics(records, 0.5, DISTANCE_BINS)
     if verifier is not None:
         print(f"verified by {vpath} (top {args.top_k} boxes; score "

@@ -11,7 +11,8 @@
    and the labelled airplanes, birds and helicopters (whole and in parts) they make the
    training crops. The held-out
    videos of the first root give validation crops the same way. Crops are cached in ``--out``
-   (``crops_<split>.pt``, keyed by the settings).
+   (``crops_<split>.pt``, keyed by the mining and crop settings, not the classifier's width, so
+   a wider verifier trains on the same crops).
 2. **Train** :class:`spikefuse.lit.VerifierModule` with a Lightning Trainer (progress bar, CSV
    logs and checkpoints in ``--out``) for ``--epochs`` epochs.
 3. **Save** the verifier (:func:`spikefuse.detect.verify.save_verifier`) to ``--save``.
@@ -40,7 +41,8 @@ def mine_split(args, split: str, roots: list[str], verifier_cfg: dict, model) ->
 
     key = {"split": split, "roots": roots, "detector": str(args.detector),
            "stride": args.frame_stride, "top_k": args.top_k, "min_score": args.min_score,
-           "verifier": verifier_cfg, "jitter_copies": args.jitter_copies,
+           "crop": {k: verifier_cfg[k] for k in ("crop_size", "context", "min_side_px")},
+           "jitter_copies": args.jitter_copies,
            "part_copies": args.part_copies}
     path = Path(args.out) / f"crops_{split}.pt"
     if path.is_file():
@@ -80,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
                         "data/sim-chase when it exists); validation uses the first")
     p.add_argument("--out", default="runs/verifier", help="cache, logs and checkpoints")
     p.add_argument("--save", default=None, help="the verifier file (default OUT/verifier.pt)")
-    p.add_argument("--frame-stride", type=int, default=20, help="every N-th frame (20)")
+    p.add_argument("--frame-stride", type=int, default=10, help="every N-th frame (10)")
     p.add_argument("--top-k", type=int, default=5, help="detector boxes per frame (5)")
     p.add_argument("--min-score", type=float, default=0.05, help="their lowest score (0.05)")
     p.add_argument("--jitter-copies", type=int, default=2, help="jittered true boxes (2)")
