@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
 import sys
@@ -61,9 +62,11 @@ def _one(job: dict) -> tuple[dict, dict]:
     fcfg = FilterConfig(width=sim.width, height=sim.height, epoch_us=sim.epoch_us,
                         hist_bin=job["hist_bin"])
     t0 = time.perf_counter()
+    fusion = dataclasses.replace(ChaseConfig().fusion,
+                                 miss_resets_suspicion=job["miss_resets_suspicion"])
     res, _, rec = run_chase(sim, ChaseConfig(mode=job["mode"], cnn_latency_ms=job["latency_ms"],
-                                             seed=job["seed"]), detect, oracle=oracle,
-                            filter_config=fcfg)
+                                             seed=job["seed"], fusion=fusion),
+                            detect, oracle=oracle, filter_config=fcfg)
     row = chase_row(res, world=job["world"], trajectory=job["trajectory"], seed=job["seed"])
     row["wall_s"] = time.perf_counter() - t0
     plot = {"points": latency_accuracy_points(res), "predator_xy": res.predator_xy,
@@ -142,6 +145,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="CNN latency (default: the detector's, measured once here)")
     p.add_argument("--hist-bin", type=int, default=10,
                    help="the filter's layer-4 bin width, px (10; 1 is FilterConfig's default)")
+    p.add_argument("--miss-resets-suspicion", action="store_true",
+                   help="a CNN run that finds no drone zeroes the suspicion (the paper's Fig. "
+                        "4D; FusionConfig.miss_resets_suspicion), as eval/dse.py's "
+                        "fusion_videos sweep")
     p.add_argument("--jobs", type=int, default=1, help="parallel processes (1)")
     args = p.parse_args(argv)
     w, h = (int(v) for v in args.size.lower().split("x"))
@@ -154,12 +161,13 @@ def main(argv: list[str] | None = None) -> int:
                 "prey_distance": args.prey_distance, "detector": args.detector,
                 "verifier": args.verifier,
                 "oracle": args.oracle, "cnn_latency_ms": args.cnn_latency_ms,
-                "hist_bin": args.hist_bin}
+                "hist_bin": args.hist_bin, "miss_resets_suspicion": args.miss_resets_suspicion}
     settings_path = out / "settings.json"
     measured = None
     if settings_path.exists():  # a resumed protocol: the same settings, the same latency
         old = json.loads(settings_path.read_text())
         measured = old.pop("measured_latency_ms", None)
+        old.setdefault("miss_resets_suspicion", False)  # folders written before the option
         diff = sorted(k for k in settings if old.get(k) != settings[k])
         if diff:
             raise ValueError(f"{out} holds chases run with other settings ({', '.join(diff)}: "
@@ -201,7 +209,8 @@ def main(argv: list[str] | None = None) -> int:
                                  "prey_distance": args.prey_distance, "oracle": args.oracle,
                                  "detector": args.detector, "verifier": args.verifier,
                                  "latency_ms": latency_ms,
-                                 "hist_bin": args.hist_bin})
+                                 "hist_bin": args.hist_bin,
+                                 "miss_resets_suspicion": args.miss_resets_suspicion})
     print(f"{len(jobs)} chases to run ({len(done)} already in {csv_path})")
     fields = [*ROW_COLUMNS, "wall_s"]
     plots: dict[tuple, dict] = {}

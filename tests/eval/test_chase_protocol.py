@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import importlib.util
+import json
 from pathlib import Path
 
 import pytest
@@ -44,6 +45,8 @@ def test_tiny_protocol_runs_and_resumes(tmp_path, chase_script, capsys):
     # resuming into the folder with other settings would mix protocols: refused, nothing lost
     with pytest.raises(ValueError, match="hist_bin"):
         chase_script.main([*args, "--hist-bin", "4"])
+    with pytest.raises(ValueError, match="miss_resets_suspicion"):
+        chase_script.main([*args, "--miss-resets-suspicion"])
     with (tmp_path / "results.csv").open() as fh:
         assert len(list(csv.DictReader(fh))) == 2
 
@@ -51,3 +54,23 @@ def test_tiny_protocol_runs_and_resumes(tmp_path, chase_script, capsys):
 def test_oracle_needs_a_latency(tmp_path, chase_script):
     with pytest.raises(ValueError, match="cnn-latency-ms"):
         chase_script.main(["--out", str(tmp_path), "--oracle"])
+
+
+def test_miss_reset_is_recorded_and_old_folders_resume(tmp_path, chase_script, capsys):
+    args = ["--out", str(tmp_path), "--worlds", "sparse-forest", "--trajectories", "straight",
+            "--seeds", "0", "--seconds", "0.2", "--size", "96x72", "--oracle",
+            "--cnn-latency-ms", "30", "--modes", "fused"]
+    assert chase_script.main([*args, "--miss-resets-suspicion"]) == 0
+    settings = json.loads((tmp_path / "settings.json").read_text())
+    assert settings["miss_resets_suspicion"] is True
+    # a folder written before the option existed holds chases without the reset
+    other = tmp_path / "old"
+    other.mkdir()
+    old = {k: v for k, v in settings.items() if k != "miss_resets_suspicion"}
+    (other / "settings.json").write_text(json.dumps(old))
+    old_args = [*args[2:], "--out", str(other)]
+    capsys.readouterr()
+    assert chase_script.main(old_args) == 0
+    assert "1 chases to run" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="miss_resets_suspicion"):
+        chase_script.main([*old_args, "--miss-resets-suspicion"])
