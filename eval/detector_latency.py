@@ -18,13 +18,14 @@ Per model of :data:`spikefuse.detect.DETECTOR_NAMES` on one 640×512 RGB frame, 
   - ``analytic ms``: output-stationary folds,
     ``cycles = Σ ceil(M/16)·ceil(N/16)·(K + 3·16 − 2)`` (each fold streams ``K`` operands plus
     the array's fill and drain), no memory stalls. Labelled *analytic*; it is not SCALE-Sim.
-  - ``SCALE-Sim ms``: the ``scalesim`` package (SCALE-Sim v3) run in GEMM mode on the same
-    layers, output-stationary dataflow, 16×16 array, SRAM 128 kB ifmap + 64 kB filter + 64 kB
-    ofmap = 256 kB, user interface bandwidth ``--scalesim-bandwidth`` words/cycle; its total
-    cycles (compute + stalls, ``COMPUTE_REPORT.csv``) summed over layers, each distinct GEMM
-    simulated once, whole. SCALE-Sim builds cycle-level operand traces — a few thousand
-    simulated cycles per second on this project's CPU machine, printed per layer — so only
-    ``--scalesim-models`` are simulated (default ``fcos_tiny``, ~10⁷ cycles); ``-`` elsewhere.
+  - ``SCALE-Sim ms``: the ``scalesim`` package (SCALE-Sim v3; ``pip install -e
+    ".[scalesim]"``) run in GEMM mode on the same layers, output-stationary dataflow, 16×16
+    array, SRAM 128 kB ifmap + 64 kB filter + 64 kB ofmap = 256 kB, user interface bandwidth
+    ``--scalesim-bandwidth`` words/cycle; its total cycles (compute + stalls,
+    ``COMPUTE_REPORT.csv``) summed over layers, each distinct GEMM simulated once, whole.
+    SCALE-Sim builds cycle-level operand traces — 2–20 thousand simulated cycles per second on
+    this project's CPU machine, printed per layer — so only ``--scalesim-models`` are simulated
+    (default ``fcos_tiny``: about 20 min here); ``-`` elsewhere.
     ``--scalesim-cache FILE`` keeps every simulated layer's cycles in a JSON file (written after
     each layer), so an interrupted run resumes and later runs reuse it. Simulating a slice of a
     layer and scaling it by its folds is *not* offered: against whole-layer runs it was off by
