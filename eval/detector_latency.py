@@ -250,6 +250,7 @@ def save_cycle_cache(path: Path, bandwidth: int, cache: dict) -> None:
     """Writes ``cache`` to ``path`` (via a temporary file, so a kill never truncates it)."""
     data = {"setting": _cache_setting(bandwidth),
             "cycles": {",".join(map(str, k)): v for k, v in sorted(cache.items())}}
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(data, indent=1))
     tmp.replace(path)

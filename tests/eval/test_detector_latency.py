@@ -43,13 +43,16 @@ def test_scalesim_cycles_sums_repeats_and_caches(lat):
 
 
 def test_cycle_cache_round_trip_and_setting_check(lat, tmp_path):
-    path = tmp_path / "cycles.json"
+    path = tmp_path / "new" / "cycles.json"  # its folder is made
     assert lat.load_cycle_cache(path, 10) == {}
     lat.save_cycle_cache(path, 10, {(64, 32, 27): 1234, (1, 2, 3): 5})
     assert lat.load_cycle_cache(path, 10) == {(64, 32, 27): 1234, (1, 2, 3): 5}
     with pytest.raises(ValueError, match="another setting"):
         lat.load_cycle_cache(path, 20)
-    assert not (tmp_path / "cycles.json.tmp").exists()
+    assert not (tmp_path / "new" / "cycles.json.tmp").exists()
+    path.write_text("{not json")
+    with pytest.raises(ValueError):
+        lat.load_cycle_cache(path, 10)
 
 
 class _TwoLayers(nn.Module):
