@@ -3,23 +3,19 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 from pathlib import Path
 
 import pytest
 
 from spikefuse import dse
+from tests.conftest import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
-SCRIPT = ROOT / "eval" / "dse.py"
 
 
 @pytest.fixture(scope="module")
 def dse_script():
-    spec = importlib.util.spec_from_file_location("eval_dse", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("eval/dse.py")
 
 
 def test_tiny_sweep_runs_resumes_and_reports(tmp_path, dse_script, capsys, monkeypatch):

@@ -3,21 +3,16 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[2] / "eval" / "chase.py"
+from tests.conftest import load_script
 
 
 @pytest.fixture(scope="module")
 def chase_script():
-    spec = importlib.util.spec_from_file_location("eval_chase", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("eval/chase.py")
 
 
 def test_tiny_protocol_runs_and_resumes(tmp_path, chase_script, capsys):

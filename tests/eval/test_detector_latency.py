@@ -3,23 +3,18 @@ bookkeeping (with a stand-in simulator: the real one is too slow for a test)."""
 
 from __future__ import annotations
 
-import importlib.util
 import math
-from pathlib import Path
 
 import pytest
 import torch
 from torch import nn
 
-SCRIPT = Path(__file__).resolve().parents[2] / "eval" / "detector_latency.py"
+from tests.conftest import load_script
 
 
 @pytest.fixture(scope="module")
 def lat():
-    spec = importlib.util.spec_from_file_location("eval_detector_latency", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("eval/detector_latency.py")
 
 
 def test_scalesim_cycles_sums_repeats_and_caches(lat):

@@ -3,22 +3,18 @@ verifier on held-out real videos (a regression floor under the README's figures)
 
 from __future__ import annotations
 
-import importlib.util
 import math
-from pathlib import Path
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[2] / "eval" / "detector_thresholds.py"
+from tests.conftest import load_script
+
 BINS = ("close", "medium", "distant")
 
 
 @pytest.fixture(scope="module")
 def thresholds_script():
-    spec = importlib.util.spec_from_file_location("eval_detector_thresholds", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("eval/detector_thresholds.py")
 
 
 def test_called_metrics_hand_computed(thresholds_script):
