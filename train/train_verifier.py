@@ -9,7 +9,9 @@
    video exactly as the detector's data module splits them: ``val_fraction`` 0.2,
    ``split_seed`` 0), keeping its ``--top-k`` drone boxes; with the true drone boxes (jittered)
    and the labelled airplanes, birds and helicopters (whole and in parts) they make the
-   training crops. The held-out
+   training crops; ``--background-copies`` windows per training frame on its most structured
+   background (:func:`spikefuse.detect.verify.mine_background_crops`) are more negatives
+   (cached apart, ``crops_train_background.pt``, so changing them re-mines only them). The held-out
    videos of the first root give validation crops the same way. Crops are cached in ``--out``
    (``crops_<split>.pt``, keyed by the mining and crop settings, not the classifier's width, so
    a wider verifier trains on the same crops).
@@ -74,6 +76,41 @@ def mine_split(args, split: str, roots: list[str], verifier_cfg: dict, model) ->
     return data
 
 
+def mine_background_split(args, roots: list[str], verifier_cfg: dict) -> dict:
+    """The background negatives of the training videos (cached in ``args.out``)."""
+    import torch
+
+    from spikefuse.detect.data import DroneVideoDataModule
+    from spikefuse.detect.verify import BoxVerifier, mine_background_crops
+
+    key = {"roots": roots, "stride": args.frame_stride, "copies": args.background_copies,
+           "seed": args.seed,
+           "crop": {k: verifier_cfg[k] for k in ("crop_size", "context", "min_side_px")}}
+    path = Path(args.out) / "crops_train_background.pt"
+    if path.is_file():
+        data = torch.load(path, weights_only=True)
+        if data.get("key") == json.dumps(key, sort_keys=True):
+            return data
+    parts = []
+    t0 = time.perf_counter()
+    for root in roots:
+        dm = DroneVideoDataModule(root=root, batch_size=1, num_workers=0,
+                                  frame_stride=args.frame_stride, augment=False,
+                                  distractor_labels=True)
+        dm.setup("fit")
+        ds = dm.datasets["train"]
+        parts.append(mine_background_crops((ds[i] for i in range(len(ds))),
+                                           BoxVerifier(**verifier_cfg), args.background_copies,
+                                           seed=args.seed))
+        print(f"background: {root}: {len(ds)} frames → {parts[-1]['labels'].numel()} crops, "
+              f"{time.perf_counter() - t0:.0f} s", flush=True)
+    data = {k: torch.cat([d[k] for d in parts]) for k in ("crops", "labels", "source")}
+    data["key"] = json.dumps(key, sort_keys=True)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(data, path)
+    return data
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--detector", default=None, help="detector checkpoint (the shipped one)")
@@ -88,6 +125,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--jitter-copies", type=int, default=2, help="jittered true boxes (2)")
     p.add_argument("--part-copies", type=int, default=2,
                    help="parts of each airplane/bird/helicopter box, as negatives (2)")
+    p.add_argument("--background-copies", type=int, default=0,
+                   help="structured-background negatives per training frame (0)")
     p.add_argument("--crop-size", type=int, default=64)
     p.add_argument("--context", type=float, default=2.0)
     p.add_argument("--min-side", type=float, default=32.0)
@@ -99,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
     args = p.parse_args(argv)
+    if args.background_copies < 0:
+        p.error(f"--background-copies must be ≥ 0; got {args.background_copies}")
 
     import lightning as L
     import torch
@@ -122,6 +163,9 @@ def main(argv: list[str] | None = None) -> int:
             "min_side_px": args.min_side, "width": args.width}
     train = mine_split(args, "train", args.root, vcfg, model)
     val = mine_split(args, "val", args.root[:1], vcfg, model)
+    if args.background_copies > 0:
+        bg = mine_background_split(args, args.root, vcfg)
+        train = {k: torch.cat([train[k], bg[k]]) for k in ("crops", "labels", "source")}
     for name, d in (("train", train), ("val", val)):
         print(f"{name}: {d['labels'].numel()} crops, {int(d['labels'].sum())} positive")
 
@@ -138,6 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
     save_verifier(module.model, save, detector=Path(args.detector).name, top_k=args.top_k,
                   min_score=args.min_score, epochs=args.epochs, frame_stride=args.frame_stride,
+                  background_copies=args.background_copies,
                   train_crops=int(train["labels"].numel()),
                   val_accuracy=metrics.get("val/accuracy", float("nan")))
     print(f"verifier saved to {save} ({save.stat().st_size / 1e3:.0f} kB); "

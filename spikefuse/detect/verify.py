@@ -16,6 +16,9 @@ negative when it is more than ``negative_radius_px`` away or the frame has no dr
 in between are left out); the true drone boxes (jittered) are positives, and the labelled
 airplanes, birds and helicopters — whole, and parts of them (:func:`part_box`: a head-on
 airliner's wing or nose is the detector's usual false drone) — negatives.
+:func:`mine_background_crops` adds windows on the frames' most structured background (grass
+stalks, masts, shorelines, roofs: the static edges a drone-sized box can fall on) as further
+negatives, wherever no labelled object is.
 ``train/train_verifier.py`` mines and trains (:class:`spikefuse.lit.VerifierModule`).
 
 Files (:func:`save_verifier` / :func:`load_verifier`) are plain dicts read with
@@ -312,7 +315,7 @@ def mine_crops(model: nn.Module, frames: Iterable[tuple[torch.Tensor, dict]],
     Returns:
         ``{"crops": (N, 3, S, S) uint8, "labels": (N,) int64, "source": (N,) int64}`` with
         ``source`` 0 = a detector box, 1 = a true drone box, 2 = a true distractor box,
-        3 = a part of one.
+        3 = a part of one (4 = background, :func:`mine_background_crops`).
     """
     model.eval()
     rng = np.random.default_rng(seed)
@@ -351,6 +354,111 @@ def mine_crops(model: nn.Module, frames: Iterable[tuple[torch.Tensor, dict]],
     return {"crops": torch.cat(crops), "labels": torch.cat(labels), "source": torch.cat(source)}
 
 
-__all__ = ["VERIFIER_FORMAT", "BoxVerifier", "choose_verified_box", "context_boxes",
-           "crop_boxes", "drone_candidates", "jitter_box", "label_candidates", "load_verifier",
-           "mine_crops", "part_box", "save_verifier", "verify_output"]
+def edge_energy(image: torch.Tensor) -> torch.Tensor:
+    """Gradient magnitude of an image's grey level (central differences, 0 at the border).
+
+    Args:
+        image: ``(3, H, W)`` float in ``[0, 1]``.
+
+    Returns:
+        ``(H, W)`` float32, ``|∇ grey|`` per pixel (grey level per pixel step).
+    """
+    if image.ndim != 3 or image.shape[0] != 3:
+        raise ValueError(f"image must be (3, H, W); got {tuple(image.shape)}")
+    g = image.to(torch.float32).mean(dim=0)
+    gx, gy = torch.zeros_like(g), torch.zeros_like(g)
+    gx[:, 1:-1] = (g[:, 2:] - g[:, :-2]) / 2
+    gy[1:-1, :] = (g[2:, :] - g[:-2, :]) / 2
+    return torch.sqrt(gx * gx + gy * gy)
+
+
+def background_boxes(image: torch.Tensor, avoid: torch.Tensor, count: int,
+                     rng: np.random.Generator, side_px: tuple[float, float] = (16.0, 64.0),
+                     candidates: int = 64, margin_px: float = 25.0) -> torch.Tensor:
+    """The ``count`` most structured of ``candidates`` random drone-sized boxes that stay clear
+    of every box in ``avoid``.
+
+    Each candidate has a side drawn log-uniformly from ``side_px`` and an aspect ratio
+    (width / height) from ``U(0.7, 1.5)``, a uniform position inside the image; it is scored by
+    the mean :func:`edge_energy` inside it, and it is dropped when it comes within
+    ``margin_px`` of an ``avoid`` box (the gap between the two boxes, px).
+
+    Args:
+        image: ``(3, H, W)`` float in ``[0, 1]``.
+        avoid: ``(K, 4)`` ``(x0, y0, x1, y1)`` px: labelled objects (drones, distractors).
+        count: boxes to return (≥ 0); fewer when fewer candidates stay clear.
+        rng: the random generator.
+        side_px: smallest and largest box side, px.
+        candidates: random boxes drawn.
+        margin_px: clearance from ``avoid``, px.
+
+    Returns:
+        ``(n ≤ count, 4)`` float32 boxes, px, most structured first.
+    """
+    if count < 0 or candidates < 1:
+        raise ValueError(f"count must be ≥ 0 and candidates ≥ 1; got {count}, {candidates}")
+    lo, hi = (float(v) for v in side_px)
+    if not 0 < lo <= hi:
+        raise ValueError(f"side_px must be 0 < low ≤ high; got {side_px!r}")
+    _, height, width = image.shape
+    side = np.exp(rng.uniform(np.log(lo), np.log(hi), candidates))
+    aspect = rng.uniform(0.7, 1.5, candidates)
+    w = np.minimum(side * np.sqrt(aspect), width - 1)
+    h = np.minimum(side / np.sqrt(aspect), height - 1)
+    x0 = rng.uniform(0, width - 1 - w)
+    y0 = rng.uniform(0, height - 1 - h)
+    boxes = np.stack([x0, y0, x0 + w, y0 + h], axis=1)
+    a = avoid.to(torch.float64).reshape(-1, 4).numpy()
+    if a.shape[0]:
+        gap_x = np.maximum(a[None, :, 0] - boxes[:, None, 2], boxes[:, None, 0] - a[None, :, 2])
+        gap_y = np.maximum(a[None, :, 1] - boxes[:, None, 3], boxes[:, None, 1] - a[None, :, 3])
+        clear = (np.maximum(gap_x, gap_y) > margin_px).all(axis=1)
+        boxes = boxes[clear]
+    if boxes.shape[0] == 0 or count == 0:
+        return torch.zeros(0, 4)
+    integral = torch.nn.functional.pad(edge_energy(image).to(torch.float64), (1, 0, 1, 0))
+    integral = integral.cumsum(0).cumsum(1).numpy()
+    ix0, iy0 = np.floor(boxes[:, 0]).astype(int), np.floor(boxes[:, 1]).astype(int)
+    ix1, iy1 = np.ceil(boxes[:, 2]).astype(int) + 1, np.ceil(boxes[:, 3]).astype(int) + 1
+    ix1, iy1 = np.minimum(ix1, width), np.minimum(iy1, height)
+    total = integral[iy1, ix1] - integral[iy0, ix1] - integral[iy1, ix0] + integral[iy0, ix0]
+    energy = total / ((ix1 - ix0) * (iy1 - iy0))
+    order = np.argsort(-energy, kind="stable")[:count]
+    return torch.from_numpy(boxes[order]).to(torch.float32)
+
+
+@torch.no_grad()
+def mine_background_crops(frames: Iterable[tuple[torch.Tensor, dict]], verifier: BoxVerifier,
+                          copies: int = 2, seed: int = 0, candidates: int = 64
+                          ) -> dict[str, torch.Tensor]:
+    """Negative crops of structured background (:func:`background_boxes`), ``copies`` per
+    frame, clear of every labelled box (drone and distractor).
+
+    Args:
+        frames: ``(image, target)`` pairs as for :func:`mine_crops`.
+        verifier: gives the crop settings.
+        copies: boxes per frame.
+        seed: the sampling seed.
+        candidates: random boxes drawn per frame.
+
+    Returns:
+        :func:`mine_crops`' dict, all labels 0, ``source`` 4.
+    """
+    rng = np.random.default_rng(seed)
+    crops = []
+    for image, target in frames:
+        boxes = background_boxes(image, target["boxes"], copies, rng, candidates=candidates)
+        if boxes.shape[0]:
+            c = verifier.crops(image.float(), boxes)
+            crops.append((c.clamp(0, 1) * 255).round().to(torch.uint8))
+    s = verifier.crop_size
+    out = torch.cat(crops) if crops else torch.zeros(0, 3, s, s, dtype=torch.uint8)
+    n = out.shape[0]
+    return {"crops": out, "labels": torch.zeros(n, dtype=torch.int64),
+            "source": torch.full((n,), 4, dtype=torch.int64)}
+
+
+__all__ = ["VERIFIER_FORMAT", "BoxVerifier", "background_boxes", "choose_verified_box",
+           "context_boxes", "crop_boxes", "drone_candidates", "edge_energy", "jitter_box",
+           "label_candidates", "load_verifier", "mine_background_crops", "mine_crops",
+           "part_box", "save_verifier", "verify_output"]

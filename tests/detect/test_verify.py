@@ -11,12 +11,15 @@ from spikefuse.detect import build_detector
 from spikefuse.detect.infer import FrameDetector, rgb_to_tensor
 from spikefuse.detect.verify import (
     BoxVerifier,
+    background_boxes,
     choose_verified_box,
     context_boxes,
     crop_boxes,
     drone_candidates,
+    edge_energy,
     label_candidates,
     load_verifier,
+    mine_background_crops,
     mine_crops,
     part_box,
     save_verifier,
@@ -165,6 +168,62 @@ def test_mine_crops_on_synthetic_frames_labels_every_source():
     assert int((src == 3).sum()) == 2 and bool((lab[src == 3] == 0).all())  # two parts of it
     # the bird frame's detector boxes are all negatives; at most top_k per frame
     assert int((src == 0).sum()) <= 6
+
+
+def test_edge_energy_hand_computed():
+    image = torch.zeros(3, 4, 5)
+    image[:, :, 3:] = 1.0  # a vertical step between columns 2 and 3
+    e = edge_energy(image)
+    assert e.shape == (4, 5)
+    # central differences: 0.5 on both sides of the step, 0 elsewhere and on the border
+    expected = torch.zeros(4, 5)
+    expected[:, 2] = expected[:, 3] = 0.5
+    assert torch.equal(e, expected)
+    with pytest.raises(ValueError, match=r"\(3, H, W\)"):
+        edge_energy(torch.zeros(4, 5))
+
+
+def test_background_boxes_pick_structure_and_avoid_labelled_objects():
+    image = torch.full((3, 240, 320), 0.6)
+    image[:, 20:220, 250:253] = 0.1  # a mast: the only structure
+    drone = torch.tensor([[30.0, 100.0, 50.0, 116.0]])
+    rng = np.random.default_rng(0)
+    boxes = background_boxes(image, drone, 3, rng, candidates=256)
+    assert boxes.shape == (3, 4)
+    assert bool((boxes[:, 0] >= 0).all() and (boxes[:, 2] <= 319).all())
+    assert bool((boxes[:, 1] >= 0).all() and (boxes[:, 3] <= 239).all())
+    side = (boxes[:, 2:] - boxes[:, :2]).amax(dim=1)
+    assert bool((side <= 64 * np.sqrt(1.5) + 1e-3).all())
+    # the most structured box covers the mast
+    assert float(boxes[0, 0]) <= 251 and float(boxes[0, 2]) >= 251
+    # a drone covering the whole mast: no box may come within 25 px of it
+    mast = torch.tensor([[240.0, 10.0, 263.0, 230.0]])
+    clear = background_boxes(image, mast, 5, np.random.default_rng(1), candidates=256)
+    gap = torch.maximum(torch.maximum(mast[0, 0] - clear[:, 2], clear[:, 0] - mast[0, 2]),
+                        torch.maximum(mast[0, 1] - clear[:, 3], clear[:, 1] - mast[0, 3]))
+    assert clear.shape[0] == 5 and bool((gap > 25).all())
+    # reproducible from the seed
+    again = background_boxes(image, drone, 3, np.random.default_rng(0), candidates=256)
+    assert torch.equal(boxes, again)
+    assert background_boxes(image, drone, 0, rng).shape == (0, 4)
+    with pytest.raises(ValueError, match="side_px"):
+        background_boxes(image, drone, 1, rng, side_px=(10.0, 5.0))
+    with pytest.raises(ValueError, match="count"):
+        background_boxes(image, drone, -1, rng)
+
+
+def test_mine_background_crops_are_negatives_of_source_4():
+    image = torch.rand(3, 128, 160, generator=torch.Generator().manual_seed(0))
+    target = {"boxes": torch.tensor([[40.0, 20.0, 56.0, 30.0]]),
+              "labels": torch.tensor([DRONE_LABEL])}
+    v = BoxVerifier(crop_size=16, width=2)
+    d = mine_background_crops([(image, target), (image, target)], v, copies=2, seed=0)
+    n = d["labels"].numel()
+    assert 1 <= n <= 4 and d["crops"].shape == (n, 3, 16, 16)
+    assert d["crops"].dtype == torch.uint8
+    assert bool((d["labels"] == 0).all()) and bool((d["source"] == 4).all())
+    empty = mine_background_crops([], v, copies=2)
+    assert empty["crops"].shape == (0, 3, 16, 16)
 
 
 def test_verifier_module_learns_bright_from_dark(tmp_path):
