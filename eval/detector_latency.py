@@ -23,9 +23,13 @@ Per model of :data:`spikefuse.detect.DETECTOR_NAMES` on one 640×512 RGB frame, 
     array, SRAM 128 kB ifmap + 64 kB filter + 64 kB ofmap = 256 kB, user interface bandwidth
     ``--scalesim-bandwidth`` words/cycle; its total cycles (compute + stalls,
     ``COMPUTE_REPORT.csv``) summed over layers, each distinct GEMM simulated once, whole.
-    SCALE-Sim builds cycle-level operand traces — 2–20 thousand simulated cycles per second on
-    this project's CPU machine, printed per layer — so only ``--scalesim-models`` are simulated
-    (default ``fcos_tiny``: about 20 min here); ``-`` elsewhere.
+    SCALE-Sim builds cycle-level operand traces, so only ``--scalesim-models`` are simulated
+    (default ``fcos_tiny``); ``-`` elsewhere. Two patches, applied at run time, make it faster
+    without changing a figure (every report identical, tested): no disabled ``tqdm`` bar per
+    request row, and read-buffer traces appended in chunks instead of re-copied at every
+    prefetch (quadratic in the layer's size). Measured here: 2–2.4× on small layers, 24–37
+    thousand simulated cycles per second on ``16384…32768 × 16 × 144`` (speed printed per
+    layer).
     ``--scalesim-cache FILE`` keeps every simulated layer's cycles in a JSON file (written after
     each layer), so an interrupted run resumes and later runs reuse it. Simulating a slice of a
     layer and scaling it by its folds is *not* offered: against whole-layer runs it was off by
@@ -181,14 +185,116 @@ def patch_scalesim_for_numpy2() -> None:
         mod.max = _scalar_max
 
 
-def run_scalesim(shapes, bandwidth: int) -> dict[tuple[int, int, int], int]:
-    """SCALE-Sim's total cycles of each ``(M, N, K)`` GEMM (one topology run)."""
+def _no_progress_bar(iterable, **_):
+    return iterable
+
+
+def patch_scalesim_progress_bars() -> None:
+    """SCALE-Sim 3.0's read and write buffers wrap their per-cycle loops in
+    ``tqdm(..., disable=True)``: a disabled bar built for every request row, a quarter of the
+    simulation's time here. Replace it in those two modules by the bare iterable (the same
+    loop; the bars were never shown)."""
+    from scalesim.memory import read_buffer, write_buffer
+
+    for mod in (read_buffer, write_buffer):
+        mod.tqdm = _no_progress_bar
+
+
+class _ChunkedRows:
+    """A 2-D array grown by ``np.concatenate((this, rows), axis=0)`` kept as a list of row
+    chunks, joined once on any other use.
+
+    SCALE-Sim 3.0's read buffer appends every prefetch's trace to its ``trace_matrix`` that way,
+    copying the whole trace each time: quadratic in the layer's prefetches, most of the time of
+    a large layer here. Through NumPy's ``__array_function__`` protocol that append becomes a
+    list append; everything else (indexing, ``np.amin``, ``np.savetxt`` …) sees the joined
+    array — the same values as the copies would have held.
+    """
+
+    def __init__(self, first) -> None:
+        first = np.asarray(first)
+        if first.ndim != 2:
+            raise ValueError(f"_ChunkedRows holds 2-D arrays; got shape {first.shape}")
+        self._chunks = [first]
+
+    def joined(self) -> np.ndarray:
+        if len(self._chunks) > 1:
+            self._chunks = [np.concatenate(self._chunks, axis=0)]
+        return self._chunks[0]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (sum(c.shape[0] for c in self._chunks), self._chunks[0].shape[1])
+
+    def __array_function__(self, func, types, args, kwargs):
+        if (func is np.concatenate and len(args) == 1 and isinstance(args[0], tuple | list)
+                and args[0] and args[0][0] is self and set(kwargs) <= {"axis"}
+                and kwargs.get("axis", 0) == 0):
+            rows = [np.asarray(a) for a in args[0][1:]]
+            if any(isinstance(a, _ChunkedRows) for a in args[0][1:]) or any(
+                    r.ndim != 2 or r.shape[1] != self._chunks[0].shape[1] for r in rows):
+                return func(*self._plain(args), **self._plain(kwargs))
+            self._chunks.extend(rows)
+            return self
+        return func(*self._plain(args), **self._plain(kwargs))
+
+    @classmethod
+    def _plain(cls, value):
+        if isinstance(value, _ChunkedRows):
+            return value.joined()
+        if isinstance(value, tuple | list):
+            return type(value)(cls._plain(v) for v in value)
+        if isinstance(value, dict):
+            return {k: cls._plain(v) for k, v in value.items()}
+        return value
+
+    def __array__(self, dtype=None, copy=None):
+        a = self.joined()
+        return a if dtype is None else a.astype(dtype)
+
+    def __getitem__(self, key):
+        return self.joined()[key]
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getattr__(self, name):
+        if name.startswith("__"):
+            raise AttributeError(name)
+        return getattr(self.joined(), name)
+
+
+def _chunked_prefetch_active_buffer(original):
+    def prefetch_active_buffer(self, *args, **kwargs):
+        out = original(self, *args, **kwargs)
+        self.trace_matrix = _ChunkedRows(self.trace_matrix)
+        return out
+
+    prefetch_active_buffer._spikefuse_original = original
+    return prefetch_active_buffer
+
+
+def patch_scalesim_read_traces() -> None:
+    """Make SCALE-Sim 3.0's read-buffer trace appends linear (:class:`_ChunkedRows`): its
+    ``prefetch_active_buffer`` starts the trace, every ``new_prefetch`` then appends to it."""
+    from scalesim.memory.read_buffer import read_buffer
+
+    if not hasattr(read_buffer.prefetch_active_buffer, "_spikefuse_original"):
+        read_buffer.prefetch_active_buffer = _chunked_prefetch_active_buffer(
+            read_buffer.prefetch_active_buffer)
+
+
+def scalesim_reports(shapes, bandwidth: int) -> dict[str, str]:
+    """Runs SCALE-Sim once on the ``(M, N, K)`` GEMMs (sorted, distinct) with this module's
+    patches and returns its CSV reports, ``{file name: text}``."""
     import contextlib
     import io
 
     from scalesim.scale_sim import scalesim
 
     patch_scalesim_for_numpy2()
+    patch_scalesim_progress_bars()
+    patch_scalesim_read_traces()
     shapes = sorted(set(shapes))
     work = Path(tempfile.mkdtemp(prefix="scalesim-"))
     try:
@@ -204,13 +310,21 @@ def run_scalesim(shapes, bandwidth: int) -> dict[tuple[int, int, int], int]:
                        topology=str(topo), layout=str(layout), input_type_gemm=True)
         with contextlib.redirect_stdout(io.StringIO()):
             sim.run_scale(top_path=str(work))
-        report = next(work.rglob("COMPUTE_REPORT.csv"))
-        rows = [r.split(",") for r in report.read_text().strip().splitlines()[1:]]
-        if len(rows) != len(shapes):
-            raise RuntimeError(f"SCALE-Sim reported {len(rows)} layers for {len(shapes)}")
-        return {shape: int(float(row[1])) for shape, row in zip(shapes, rows, strict=True)}
+        return {p.name: p.read_text() for p in sorted(work.rglob("*_REPORT.csv"))}
     finally:
         shutil.rmtree(work, ignore_errors=True)
+
+
+def run_scalesim(shapes, bandwidth: int) -> dict[tuple[int, int, int], int]:
+    """SCALE-Sim's total cycles of each ``(M, N, K)`` GEMM (one topology run)."""
+    shapes = sorted(set(shapes))
+    report = scalesim_reports(shapes, bandwidth).get("COMPUTE_REPORT.csv")
+    if report is None:
+        raise RuntimeError("SCALE-Sim wrote no COMPUTE_REPORT.csv")
+    rows = [r.split(",") for r in report.strip().splitlines()[1:]]
+    if len(rows) != len(shapes):
+        raise RuntimeError(f"SCALE-Sim reported {len(rows)} layers for {len(shapes)}")
+    return {shape: int(float(row[1])) for shape, row in zip(shapes, rows, strict=True)}
 
 
 def scalesim_cycles(gemms, bandwidth: int, cache: dict, simulate=None, on_layer=None) -> int:

@@ -1,10 +1,12 @@
 """eval/detector_latency.py: the GEMM lowering, the analytic cycle count and the SCALE-Sim
-bookkeeping (with a stand-in simulator: the real one is too slow for a test)."""
+bookkeeping (with a stand-in simulator: the real one is too slow for whole models), and the
+real SCALE-Sim on one small layer where the ``scalesim`` extra is installed."""
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 from torch import nn
@@ -70,3 +72,52 @@ def test_gemm_layers_and_analytic_cycles(lat):
     assert gemms == [(30, 4, 18, 2), (1, 5, 8, 1)]
     expected = 2 * math.ceil(30 / 16) * 1 * (18 + 46) + 1 * 1 * (8 + 46)
     assert lat.analytic_cycles(gemms) == expected
+
+
+def test_real_scalesim_small_layer_patches_change_nothing(lat, monkeypatch):
+    pytest.importorskip("scalesim", reason="SCALE-Sim is an extra: pip install -e '.[scalesim]'")
+    import tqdm
+    from scalesim.memory import read_buffer, write_buffer
+
+    shape = (512, 16, 27)
+    lat.patch_scalesim_read_traces()  # makes sure the original is reachable below
+    original = read_buffer.read_buffer.prefetch_active_buffer._spikefuse_original
+    # SCALE-Sim as shipped (apart from the numpy-2 fix it cannot run without) for the reference
+    monkeypatch.setattr(read_buffer, "tqdm", tqdm.tqdm)
+    monkeypatch.setattr(write_buffer, "tqdm", tqdm.tqdm)
+    monkeypatch.setattr(read_buffer.read_buffer, "prefetch_active_buffer", original)
+    speedups = (lat.patch_scalesim_progress_bars, lat.patch_scalesim_read_traces)
+    monkeypatch.setattr(lat, "patch_scalesim_progress_bars", lambda: None)
+    monkeypatch.setattr(lat, "patch_scalesim_read_traces", lambda: None)
+    reference = lat.scalesim_reports([shape], 10)
+    monkeypatch.setattr(lat, "patch_scalesim_progress_bars", speedups[0])
+    monkeypatch.setattr(lat, "patch_scalesim_read_traces", speedups[1])
+    patched = lat.scalesim_reports([shape], 10)
+    assert read_buffer.tqdm is lat._no_progress_bar
+    assert read_buffer.read_buffer.prefetch_active_buffer is not original
+    # every report (cycles, bandwidths, access counts: the latter read the traces) is the same
+    assert set(reference) >= {"COMPUTE_REPORT.csv", "BANDWIDTH_REPORT.csv"}
+    assert patched == reference
+    cycles = lat.run_scalesim([shape], 10)[shape]
+    assert cycles == int(float(reference["COMPUTE_REPORT.csv"].splitlines()[1].split(",")[1]))
+    # stalls only add to the output-stationary folds
+    assert cycles >= lat.analytic_cycles([(*shape, 1)])
+
+
+def test_chunked_rows_append_and_read_like_an_array(lat):
+    a = np.arange(6.0).reshape(3, 2)
+    rows = lat._ChunkedRows(a)
+    out = np.concatenate((rows, np.ones((2, 2))), axis=0)
+    assert out is rows and rows.shape == (5, 2) and len(rows) == 5
+    out = np.concatenate((rows, np.full((1, 2), 7.0)), axis=0)
+    expected = np.concatenate([a, np.ones((2, 2)), np.full((1, 2), 7.0)])
+    np.testing.assert_array_equal(np.asarray(rows), expected)
+    np.testing.assert_array_equal(rows[:, 0], expected[:, 0])
+    assert np.amax(rows[:, 0]) == 7.0 and rows.dtype == expected.dtype
+    # anything but a row append sees the joined array, errors included
+    np.testing.assert_array_equal(np.concatenate((rows, rows), axis=1),
+                                  np.concatenate((expected, expected), axis=1))
+    with pytest.raises(ValueError):
+        np.concatenate((rows, np.ones((1, 3))), axis=0)
+    with pytest.raises(ValueError, match="2-D"):
+        lat._ChunkedRows(np.ones(3))
