@@ -26,10 +26,10 @@ Per model of :data:`spikefuse.detect.DETECTOR_NAMES` on one 640×512 RGB frame, 
     SCALE-Sim builds cycle-level operand traces, so only ``--scalesim-models`` are simulated
     (default ``fcos_tiny``); ``-`` elsewhere. Two patches, applied at run time, make it faster
     without changing a figure (every report identical, tested): no disabled ``tqdm`` bar per
-    request row, and read-buffer traces appended in chunks instead of re-copied at every
-    prefetch (quadratic in the layer's size). Measured here: 2–2.4× on small layers, 24–37
-    thousand simulated cycles per second on ``16384…32768 × 16 × 144`` (speed printed per
-    layer).
+    request row, and operand matrices and buffer traces grown in chunks instead of re-copied at
+    every fold and prefetch (quadratic in the layer's size). Measured here: 1.6–1.9× on small
+    layers; ``32768 × 16 × 144`` (3.8 M cycles) in 64 s, 59 thousand simulated cycles per
+    second (speed printed per layer).
     ``--scalesim-cache FILE`` keeps every simulated layer's cycles in a JSON file (written after
     each layer), so an interrupted run resumes and later runs reuse it. Simulating a slice of a
     layer and scaling it by its folds is *not* offered: against whole-layer runs it was off by
@@ -200,15 +200,16 @@ def patch_scalesim_progress_bars() -> None:
         mod.tqdm = _no_progress_bar
 
 
-class _ChunkedRows:
+class _ChunkedRows(np.lib.mixins.NDArrayOperatorsMixin):
     """A 2-D array grown by ``np.concatenate((this, rows), axis=0)`` kept as a list of row
-    chunks, joined once on any other use.
+    chunks (copies of the appended rows), joined once on any other use.
 
-    SCALE-Sim 3.0's read buffer appends every prefetch's trace to its ``trace_matrix`` that way,
-    copying the whole trace each time: quadratic in the layer's prefetches, most of the time of
-    a large layer here. Through NumPy's ``__array_function__`` protocol that append becomes a
-    list append; everything else (indexing, ``np.amin``, ``np.savetxt`` …) sees the joined
-    array — the same values as the copies would have held.
+    SCALE-Sim 3.0 builds its operand matrices fold by fold and its buffer traces prefetch by
+    prefetch that way, copying everything so far at every step: quadratic in the layer's size,
+    most of the time of a large layer here. Through NumPy's ``__array_function__`` protocol
+    those appends become list appends; everything else (indexing, item assignment, ufuncs and
+    operators, ``np.amin``, ``np.column_stack``, ``np.savetxt`` …) works on the joined array —
+    the same values the copies would have held.
     """
 
     def __init__(self, first) -> None:
@@ -229,14 +230,16 @@ class _ChunkedRows:
     def __array_function__(self, func, types, args, kwargs):
         if (func is np.concatenate and len(args) == 1 and isinstance(args[0], tuple | list)
                 and args[0] and args[0][0] is self and set(kwargs) <= {"axis"}
-                and kwargs.get("axis", 0) == 0):
-            rows = [np.asarray(a) for a in args[0][1:]]
-            if any(isinstance(a, _ChunkedRows) for a in args[0][1:]) or any(
-                    r.ndim != 2 or r.shape[1] != self._chunks[0].shape[1] for r in rows):
-                return func(*self._plain(args), **self._plain(kwargs))
-            self._chunks.extend(rows)
-            return self
+                and kwargs.get("axis", 0) == 0
+                and not any(isinstance(a, _ChunkedRows) for a in args[0][1:])):
+            rows = [np.array(a, copy=True) for a in args[0][1:]]
+            if all(r.ndim == 2 and r.shape[1] == self._chunks[0].shape[1] for r in rows):
+                self._chunks.extend(rows)
+                return self
         return func(*self._plain(args), **self._plain(kwargs))
+
+    def __array_ufunc__(self, ufunc, method, *inputs, **kwargs):
+        return getattr(ufunc, method)(*self._plain(inputs), **self._plain(kwargs))
 
     @classmethod
     def _plain(cls, value):
@@ -255,8 +258,14 @@ class _ChunkedRows:
     def __getitem__(self, key):
         return self.joined()[key]
 
+    def __setitem__(self, key, value) -> None:
+        self.joined()[key] = value
+
     def __len__(self) -> int:
         return self.shape[0]
+
+    def __iter__(self):
+        return iter(self.joined())
 
     def __getattr__(self, name):
         if name.startswith("__"):
@@ -264,24 +273,47 @@ class _ChunkedRows:
         return getattr(self.joined(), name)
 
 
-def _chunked_prefetch_active_buffer(original):
-    def prefetch_active_buffer(self, *args, **kwargs):
-        out = original(self, *args, **kwargs)
-        self.trace_matrix = _ChunkedRows(self.trace_matrix)
-        return out
+def _chunked_attribute(name: str) -> property:
+    """A property that keeps every 2-D array assigned to ``name`` as :class:`_ChunkedRows`."""
+    slot = f"_spikefuse_chunked_{name}"
 
-    prefetch_active_buffer._spikefuse_original = original
-    return prefetch_active_buffer
+    def get(self):
+        return self.__dict__[slot]
+
+    def set_(self, value):
+        if isinstance(value, np.ndarray) and value.ndim == 2:
+            value = _ChunkedRows(value)
+        self.__dict__[slot] = value
+
+    prop = property(get, set_)
+    prop.fget._spikefuse_chunked = True
+    return prop
 
 
-def patch_scalesim_read_traces() -> None:
-    """Make SCALE-Sim 3.0's read-buffer trace appends linear (:class:`_ChunkedRows`): its
-    ``prefetch_active_buffer`` starts the trace, every ``new_prefetch`` then appends to it."""
-    from scalesim.memory.read_buffer import read_buffer
+# SCALE-Sim 3.0's classes and their attributes grown row by row with ``np.concatenate``.
+_GROWN_ATTRIBUTES = {
+    ("scalesim.compute.systolic_compute_os", "systolic_compute_os"): (
+        "ifmap_prefetch_matrix", "filter_prefetch_matrix", "ifmap_demand_matrix",
+        "filter_demand_matrix", "ofmap_demand_matrix"),
+    ("scalesim.memory.read_buffer", "read_buffer"): ("trace_matrix",),
+    ("scalesim.memory.write_buffer", "write_buffer"): ("trace_matrix", "cycles_vec"),
+    ("scalesim.memory.double_buffered_scratchpad_mem", "double_buffered_scratchpad"): (
+        "ifmap_trace_matrix", "filter_trace_matrix", "ofmap_trace_matrix"),
+}
 
-    if not hasattr(read_buffer.prefetch_active_buffer, "_spikefuse_original"):
-        read_buffer.prefetch_active_buffer = _chunked_prefetch_active_buffer(
-            read_buffer.prefetch_active_buffer)
+
+def patch_scalesim_traces() -> None:
+    """Make SCALE-Sim 3.0's row-by-row growth of its operand matrices and traces linear: the
+    attributes of :data:`_GROWN_ATTRIBUTES` become :func:`_chunked_attribute` properties."""
+    import importlib
+
+    for (module, cls_name), names in _GROWN_ATTRIBUTES.items():
+        cls = getattr(importlib.import_module(module), cls_name)
+        for name in names:
+            current = cls.__dict__.get(name)
+            if not (isinstance(current, property)
+                    and getattr(current.fget, "_spikefuse_chunked", False)):
+                setattr(cls, name, _chunked_attribute(name))
 
 
 def scalesim_reports(shapes, bandwidth: int) -> dict[str, str]:
@@ -294,7 +326,7 @@ def scalesim_reports(shapes, bandwidth: int) -> dict[str, str]:
 
     patch_scalesim_for_numpy2()
     patch_scalesim_progress_bars()
-    patch_scalesim_read_traces()
+    patch_scalesim_traces()
     shapes = sorted(set(shapes))
     work = Path(tempfile.mkdtemp(prefix="scalesim-"))
     try:

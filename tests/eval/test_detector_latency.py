@@ -76,25 +76,28 @@ def test_gemm_layers_and_analytic_cycles(lat):
 
 def test_real_scalesim_small_layer_patches_change_nothing(lat, monkeypatch):
     pytest.importorskip("scalesim", reason="SCALE-Sim is an extra: pip install -e '.[scalesim]'")
+    import importlib
+
     import tqdm
     from scalesim.memory import read_buffer, write_buffer
 
     shape = (512, 16, 27)
-    lat.patch_scalesim_read_traces()  # makes sure the original is reachable below
-    original = read_buffer.read_buffer.prefetch_active_buffer._spikefuse_original
     # SCALE-Sim as shipped (apart from the numpy-2 fix it cannot run without) for the reference
     monkeypatch.setattr(read_buffer, "tqdm", tqdm.tqdm)
     monkeypatch.setattr(write_buffer, "tqdm", tqdm.tqdm)
-    monkeypatch.setattr(read_buffer.read_buffer, "prefetch_active_buffer", original)
-    speedups = (lat.patch_scalesim_progress_bars, lat.patch_scalesim_read_traces)
+    for (module, cls_name), names in lat._GROWN_ATTRIBUTES.items():
+        cls = getattr(importlib.import_module(module), cls_name)
+        for name in names:
+            monkeypatch.delattr(cls, name, raising=False)
+    speedups = (lat.patch_scalesim_progress_bars, lat.patch_scalesim_traces)
     monkeypatch.setattr(lat, "patch_scalesim_progress_bars", lambda: None)
-    monkeypatch.setattr(lat, "patch_scalesim_read_traces", lambda: None)
+    monkeypatch.setattr(lat, "patch_scalesim_traces", lambda: None)
     reference = lat.scalesim_reports([shape], 10)
     monkeypatch.setattr(lat, "patch_scalesim_progress_bars", speedups[0])
-    monkeypatch.setattr(lat, "patch_scalesim_read_traces", speedups[1])
+    monkeypatch.setattr(lat, "patch_scalesim_traces", speedups[1])
     patched = lat.scalesim_reports([shape], 10)
     assert read_buffer.tqdm is lat._no_progress_bar
-    assert read_buffer.read_buffer.prefetch_active_buffer is not original
+    assert isinstance(read_buffer.read_buffer.__dict__["trace_matrix"], property)
     # every report (cycles, bandwidths, access counts: the latter read the traces) is the same
     assert set(reference) >= {"COMPUTE_REPORT.csv", "BANDWIDTH_REPORT.csv"}
     assert patched == reference
@@ -119,5 +122,17 @@ def test_chunked_rows_append_and_read_like_an_array(lat):
                                   np.concatenate((expected, expected), axis=1))
     with pytest.raises(ValueError):
         np.concatenate((rows, np.ones((1, 3))), axis=0)
+    # item assignment, operators and ufuncs act on the joined values
+    rows[0, 0] = -1.0
+    expected[0, 0] = -1.0
+    np.testing.assert_array_equal(rows * 2 + 1, expected * 2 + 1)
+    np.testing.assert_array_equal(np.abs(rows), np.abs(expected))
+    np.testing.assert_array_equal(np.column_stack((rows[:, :1], rows)),
+                                  np.column_stack((expected[:, :1], expected)))
+    # an appended array is copied: changing it afterwards changes nothing
+    extra = np.zeros((1, 2))
+    np.concatenate((rows, extra), axis=0)
+    extra[0, 0] = 99.0
+    assert float(np.asarray(rows)[-1, 0]) == 0.0
     with pytest.raises(ValueError, match="2-D"):
         lat._ChunkedRows(np.ones(3))
