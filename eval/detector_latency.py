@@ -29,7 +29,8 @@ Per model of :data:`spikefuse.detect.DETECTOR_NAMES` on one 640×512 RGB frame, 
     request row, and operand matrices and buffer traces grown in chunks instead of re-copied at
     every fold and prefetch (quadratic in the layer's size). Measured here: 1.6–1.9× on small
     layers; ``32768 × 16 × 144`` (3.8 M cycles) in 64 s, 59 thousand simulated cycles per
-    second (speed printed per layer).
+    second (speed printed per layer). Memory is the limit: SCALE-Sim holds its traces in
+    memory, 2.6 GB at its peak for that layer, more than 20 GB for ``81920 × 16 × 144``.
     ``--scalesim-cache FILE`` keeps every simulated layer's cycles in a JSON file (written after
     each layer), so an interrupted run resumes and later runs reuse it. Simulating a slice of a
     layer and scaling it by its folds is *not* offered: against whole-layer runs it was off by
