@@ -134,5 +134,10 @@ def test_chunked_rows_append_and_read_like_an_array(lat):
     np.concatenate((rows, extra), axis=0)
     extra[0, 0] = 99.0
     assert float(np.asarray(rows)[-1, 0]) == 0.0
+    # np.array(..., copy=True) copies; np.asarray shares
+    copied = np.array(rows, copy=True)
+    copied[0, 0] = 123.0
+    assert float(rows[0, 0]) == -1.0
+    assert np.asarray(rows, dtype=np.float32).dtype == np.float32
     with pytest.raises(ValueError, match="2-D"):
         lat._ChunkedRows(np.ones(3))
