@@ -34,81 +34,95 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
 
-def mine_split(args, split: str, roots: list[str], verifier_cfg: dict, model) -> dict:
-    """The crops of one split (cached in ``args.out``)."""
+CROP_FIELDS = ("crops", "labels", "source")
+
+
+def concat_crops(parts: list[dict]) -> dict:
+    """Crop sets (``crops``, ``labels``, ``source``) one after the other."""
     import torch
 
+    return {k: torch.cat([d[k] for d in parts]) for k in CROP_FIELDS}
+
+
+def cached_crops(path: Path, key: dict, mine) -> dict:
+    """The crops cached at ``path`` when they were mined with ``key``; else ``mine()``'s,
+    saved there with the key."""
+    import torch
+
+    key_text = json.dumps(key, sort_keys=True)
+    if path.is_file():
+        data = torch.load(path, weights_only=True)
+        if data.get("key") == key_text:
+            return data
+    data = mine()
+    data["key"] = key_text
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(data, path)
+    return data
+
+
+def split_frames(args, root: str, split: str):
+    """The ``(image, target)`` items of one split of one root (every ``--frame-stride``-th
+    labelled frame, distractors labelled), and their number."""
     from spikefuse.detect.data import DroneVideoDataModule
+
+    dm = DroneVideoDataModule(root=root, batch_size=1, num_workers=0,
+                              frame_stride=args.frame_stride,
+                              eval_frame_stride=args.frame_stride, augment=False,
+                              distractor_labels=True)
+    dm.setup("fit")
+    ds = dm.datasets["train" if split == "train" else "val"]
+    return (ds[i] for i in range(len(ds))), len(ds)
+
+
+def crop_key(verifier_cfg: dict) -> dict:
+    return {k: verifier_cfg[k] for k in ("crop_size", "context", "min_side_px")}
+
+
+def mine_split(args, split: str, roots: list[str], verifier_cfg: dict, model) -> dict:
+    """The crops of one split (cached in ``args.out``)."""
     from spikefuse.detect.verify import BoxVerifier, mine_crops
 
     key = {"split": split, "roots": roots, "detector": str(args.detector),
            "stride": args.frame_stride, "top_k": args.top_k, "min_score": args.min_score,
-           "crop": {k: verifier_cfg[k] for k in ("crop_size", "context", "min_side_px")},
-           "jitter_copies": args.jitter_copies,
+           "crop": crop_key(verifier_cfg), "jitter_copies": args.jitter_copies,
            "part_copies": args.part_copies}
-    path = Path(args.out) / f"crops_{split}.pt"
-    if path.is_file():
-        data = torch.load(path, weights_only=True)
-        if data.get("key") == json.dumps(key, sort_keys=True):
-            return data
-    crops: dict[str, list] = {"crops": [], "labels": [], "source": []}
-    t0 = time.perf_counter()
-    for root in roots:
-        dm = DroneVideoDataModule(root=root, batch_size=1, num_workers=0,
-                                  frame_stride=args.frame_stride,
-                                  eval_frame_stride=args.frame_stride, augment=False,
-                                  distractor_labels=True)
-        dm.setup("fit")
-        ds = dm.datasets["train" if split == "train" else "val"]
-        frames = (ds[i] for i in range(len(ds)))
-        part = mine_crops(model, frames, BoxVerifier(**verifier_cfg), args.top_k,
-                          args.min_score, args.jitter_copies, seed=args.seed,
-                          part_copies=args.part_copies)
-        for k in crops:
-            crops[k].append(part[k])
-        print(f"{split}: {root}: {len(ds)} frames → {part['labels'].numel()} crops "
-              f"({int(part['labels'].sum())} positive), {time.perf_counter() - t0:.0f} s",
-              flush=True)
-    data = {k: torch.cat(v) for k, v in crops.items()}
-    data["key"] = json.dumps(key, sort_keys=True)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(data, path)
-    return data
+
+    def mine() -> dict:
+        parts = []
+        t0 = time.perf_counter()
+        for root in roots:
+            frames, n = split_frames(args, root, split)
+            parts.append(mine_crops(model, frames, BoxVerifier(**verifier_cfg), args.top_k,
+                                    args.min_score, args.jitter_copies, seed=args.seed,
+                                    part_copies=args.part_copies))
+            print(f"{split}: {root}: {n} frames → {parts[-1]['labels'].numel()} crops "
+                  f"({int(parts[-1]['labels'].sum())} positive), "
+                  f"{time.perf_counter() - t0:.0f} s", flush=True)
+        return concat_crops(parts)
+
+    return cached_crops(Path(args.out) / f"crops_{split}.pt", key, mine)
 
 
 def mine_background_split(args, roots: list[str], verifier_cfg: dict) -> dict:
     """The background negatives of the training videos (cached in ``args.out``)."""
-    import torch
-
-    from spikefuse.detect.data import DroneVideoDataModule
     from spikefuse.detect.verify import BoxVerifier, mine_background_crops
 
     key = {"roots": roots, "stride": args.frame_stride, "copies": args.background_copies,
-           "seed": args.seed,
-           "crop": {k: verifier_cfg[k] for k in ("crop_size", "context", "min_side_px")}}
-    path = Path(args.out) / "crops_train_background.pt"
-    if path.is_file():
-        data = torch.load(path, weights_only=True)
-        if data.get("key") == json.dumps(key, sort_keys=True):
-            return data
-    parts = []
-    t0 = time.perf_counter()
-    for root in roots:
-        dm = DroneVideoDataModule(root=root, batch_size=1, num_workers=0,
-                                  frame_stride=args.frame_stride, augment=False,
-                                  distractor_labels=True)
-        dm.setup("fit")
-        ds = dm.datasets["train"]
-        parts.append(mine_background_crops((ds[i] for i in range(len(ds))),
-                                           BoxVerifier(**verifier_cfg), args.background_copies,
-                                           seed=args.seed))
-        print(f"background: {root}: {len(ds)} frames → {parts[-1]['labels'].numel()} crops, "
-              f"{time.perf_counter() - t0:.0f} s", flush=True)
-    data = {k: torch.cat([d[k] for d in parts]) for k in ("crops", "labels", "source")}
-    data["key"] = json.dumps(key, sort_keys=True)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(data, path)
-    return data
+           "seed": args.seed, "crop": crop_key(verifier_cfg)}
+
+    def mine() -> dict:
+        parts = []
+        t0 = time.perf_counter()
+        for root in roots:
+            frames, n = split_frames(args, root, "train")
+            parts.append(mine_background_crops(frames, BoxVerifier(**verifier_cfg),
+                                               args.background_copies, seed=args.seed))
+            print(f"background: {root}: {n} frames → {parts[-1]['labels'].numel()} crops, "
+                  f"{time.perf_counter() - t0:.0f} s", flush=True)
+        return concat_crops(parts)
+
+    return cached_crops(Path(args.out) / "crops_train_background.pt", key, mine)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -165,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
     val = mine_split(args, "val", args.root[:1], vcfg, model)
     if args.background_copies > 0:
         bg = mine_background_split(args, args.root, vcfg)
-        train = {k: torch.cat([train[k], bg[k]]) for k in ("crops", "labels", "source")}
+        train = concat_crops([train, bg])
     for name, d in (("train", train), ("val", val)):
         print(f"{name}: {d['labels'].numel()} crops, {int(d['labels'].sum())} positive")
 

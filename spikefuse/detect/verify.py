@@ -132,6 +132,10 @@ class BoxVerifier(nn.Module):
         """:func:`crop_boxes` with this verifier's settings."""
         return crop_boxes(image, boxes, self.crop_size, self.context, self.min_side_px)
 
+    def uint8_crops(self, image: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+        """:meth:`crops` of a float image as stored for training: ``(K, 3, S, S)`` uint8."""
+        return (self.crops(image.float(), boxes).clamp(0, 1) * 255).round().to(torch.uint8)
+
     @torch.no_grad()
     def probabilities(self, image: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
         """``(K,)`` drone probabilities of ``boxes`` on ``image`` (``(3, H, W)`` in
@@ -341,8 +345,7 @@ def mine_crops(model: nn.Module, frames: Iterable[tuple[torch.Tensor, dict]],
                                torch.stack(extra).float() if extra else torch.zeros(0, 4)])
         if all_boxes.shape[0] == 0:
             continue
-        c = verifier.crops(image.float(), all_boxes)
-        crops.append((c.clamp(0, 1) * 255).round().to(torch.uint8))
+        crops.append(verifier.uint8_crops(image, all_boxes))
         labels.append(torch.cat([lab[keep], torch.tensor(extra_lab, dtype=torch.int64)]))
         source.append(torch.cat([torch.zeros(int(keep.sum()), dtype=torch.int64),
                                  torch.tensor(extra_src, dtype=torch.int64)]))
@@ -449,8 +452,7 @@ def mine_background_crops(frames: Iterable[tuple[torch.Tensor, dict]], verifier:
     for image, target in frames:
         boxes = background_boxes(image, target["boxes"], copies, rng, candidates=candidates)
         if boxes.shape[0]:
-            c = verifier.crops(image.float(), boxes)
-            crops.append((c.clamp(0, 1) * 255).round().to(torch.uint8))
+            crops.append(verifier.uint8_crops(image, boxes))
     s = verifier.crop_size
     out = torch.cat(crops) if crops else torch.zeros(0, 3, s, s, dtype=torch.uint8)
     n = out.shape[0]
