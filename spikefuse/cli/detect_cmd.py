@@ -39,7 +39,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", metavar="VIDEO", help="video file (.mp4/.avi/.mov/.mkv)")
     parser.add_argument("--checkpoint", default=None,
                         help="detector checkpoint (.pt from save_detector or a Lightning .ckpt "
-                             "of DetectorModule); required until a default is shipped")
+                             "of DetectorModule); default: the shipped "
+                             "spikefuse/detect/checkpoints/fcos_tiny_default.pt")
     parser.add_argument("--model", default=None,
                         help="zoo name of the detector (default: the one stored in the "
                              "checkpoint)")
