@@ -3,6 +3,8 @@
     python eval/chase.py --out out/chase                      # shipped detector, full protocol
     python eval/chase.py --out out/chase --oracle             # ground-truth stand-in CNN
     python eval/chase.py --seconds 3 --seeds 0 --worlds sparse-forest --trajectories zigzag
+    python eval/chase.py --out out/chase_pseudo --fusion consistent_output=anchor \
+        anchor_follows_snn=false                              # the paper's pseudo-code fusion
 
 Every run is a closed-loop chase (:func:`spikefuse.sim.chase.run_chase`). Rows go to
 ``results.csv`` as they finish (a rerun skips the runs already there); then ``summary.md``
@@ -36,6 +38,45 @@ TRAJECTORIES = ("straight", "sinusoid", "zigzag", "escape")
 WORLDS = ("sparse-forest", "dense-forest")
 
 
+def parse_fusion_overrides(items: list[str]) -> dict:
+    """``FIELD=VALUE`` strings to :class:`~spikefuse.fusion.FusionConfig` keyword arguments.
+
+    Args:
+        items: e.g. ``["anchor_follows_snn=false", "consistent_output=anchor"]``; a value is
+            read as JSON (``true``, ``false``, ``null``, numbers), else kept as text.
+
+    Returns:
+        The overrides, checked by building a ``FusionConfig`` with them.
+
+    Raises:
+        ValueError: for an item without ``=``, an unknown field, a field the chase sets
+            itself (``miss_resets_suspicion``: use its flag) or a value FusionConfig rejects.
+    """
+    from spikefuse.fusion.tracker import FusionConfig
+
+    names = {f.name for f in dataclasses.fields(FusionConfig)}
+    out: dict = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ValueError(f"--fusion takes FIELD=VALUE; got {item!r}")
+        if key not in names:
+            raise ValueError(f"--fusion: {key!r} is not a FusionConfig field "
+                             f"({', '.join(sorted(names))})")
+        if key == "miss_resets_suspicion":
+            raise ValueError("--fusion: use --miss-resets-suspicion for miss_resets_suspicion")
+        try:
+            out[key] = json.loads(text)
+        except json.JSONDecodeError:
+            out[key] = text
+    try:
+        FusionConfig(**out)
+    except TypeError as exc:
+        raise ValueError(f"--fusion: {exc}") from exc
+    return out
+
+
 def _one(job: dict) -> tuple[dict, dict]:
     """Runs one chase in a worker; returns its row and plot data."""
     import torch
@@ -63,7 +104,8 @@ def _one(job: dict) -> tuple[dict, dict]:
                         hist_bin=job["hist_bin"])
     t0 = time.perf_counter()
     fusion = dataclasses.replace(ChaseConfig().fusion,
-                                 miss_resets_suspicion=job["miss_resets_suspicion"])
+                                 miss_resets_suspicion=job["miss_resets_suspicion"],
+                                 **job["fusion"])
     res, _, rec = run_chase(sim, ChaseConfig(mode=job["mode"], cnn_latency_ms=job["latency_ms"],
                                              seed=job["seed"], fusion=fusion),
                             detect, oracle=oracle, filter_config=fcfg)
@@ -149,8 +191,13 @@ def main(argv: list[str] | None = None) -> int:
                    help="a CNN run that finds no drone zeroes the suspicion (the paper's Fig. "
                         "4D; FusionConfig.miss_resets_suspicion), as eval/dse.py's "
                         "fusion_videos sweep")
+    p.add_argument("--fusion", nargs="+", default=[], metavar="FIELD=VALUE",
+                   help="other FusionConfig settings over the chase's (40 px radii), e.g. "
+                        "anchor_follows_snn=false consistent_output=anchor (the paper's "
+                        "pseudo-code); values are JSON (true, false, null, numbers) or text")
     p.add_argument("--jobs", type=int, default=1, help="parallel processes (1)")
     args = p.parse_args(argv)
+    fusion_overrides = parse_fusion_overrides(args.fusion)
     w, h = (int(v) for v in args.size.lower().split("x"))
     if args.jobs < 1 or not args.seconds > 0:
         raise ValueError("--jobs must be ≥ 1 and --seconds > 0")
@@ -161,13 +208,15 @@ def main(argv: list[str] | None = None) -> int:
                 "prey_distance": args.prey_distance, "detector": args.detector,
                 "verifier": args.verifier,
                 "oracle": args.oracle, "cnn_latency_ms": args.cnn_latency_ms,
-                "hist_bin": args.hist_bin, "miss_resets_suspicion": args.miss_resets_suspicion}
+                "hist_bin": args.hist_bin, "miss_resets_suspicion": args.miss_resets_suspicion,
+                "fusion": fusion_overrides}
     settings_path = out / "settings.json"
     measured = None
     if settings_path.exists():  # a resumed protocol: the same settings, the same latency
         old = json.loads(settings_path.read_text())
         measured = old.pop("measured_latency_ms", None)
-        old.setdefault("miss_resets_suspicion", False)  # folders written before the option
+        old.setdefault("miss_resets_suspicion", False)  # folders written before the options
+        old.setdefault("fusion", {})
         diff = sorted(k for k in settings if old.get(k) != settings[k])
         if diff:
             raise ValueError(f"{out} holds chases run with other settings ({', '.join(diff)}: "
@@ -210,7 +259,8 @@ def main(argv: list[str] | None = None) -> int:
                                  "detector": args.detector, "verifier": args.verifier,
                                  "latency_ms": latency_ms,
                                  "hist_bin": args.hist_bin,
-                                 "miss_resets_suspicion": args.miss_resets_suspicion})
+                                 "miss_resets_suspicion": args.miss_resets_suspicion,
+                                 "fusion": fusion_overrides})
     print(f"{len(jobs)} chases to run ({len(done)} already in {csv_path})")
     fields = [*ROW_COLUMNS, "wall_s"]
     plots: dict[tuple, dict] = {}

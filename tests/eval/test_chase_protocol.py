@@ -69,3 +69,43 @@ def test_miss_reset_is_recorded_and_old_folders_resume(tmp_path, chase_script, c
     assert "1 chases to run" in capsys.readouterr().out
     with pytest.raises(ValueError, match="miss_resets_suspicion"):
         chase_script.main([*old_args, "--miss-resets-suspicion"])
+
+
+def test_parse_fusion_overrides(chase_script):
+    assert chase_script.parse_fusion_overrides(
+        ["anchor_follows_snn=false", "consistent_output=anchor", "snn_radius_px=25",
+         "anchor_max_age_us=null"]) == {"anchor_follows_snn": False,
+                                        "consistent_output": "anchor", "snn_radius_px": 25,
+                                        "anchor_max_age_us": None}
+    assert chase_script.parse_fusion_overrides([]) == {}
+    with pytest.raises(ValueError, match="FIELD=VALUE"):
+        chase_script.parse_fusion_overrides(["anchor_follows_snn"])
+    with pytest.raises(ValueError, match="not a FusionConfig field"):
+        chase_script.parse_fusion_overrides(["anchor_radius=3"])
+    with pytest.raises(ValueError, match="--miss-resets-suspicion"):
+        chase_script.parse_fusion_overrides(["miss_resets_suspicion=true"])
+    with pytest.raises(ValueError, match="consistent_output"):
+        chase_script.parse_fusion_overrides(["consistent_output=cnn"])
+
+
+def test_fusion_overrides_reach_the_chase_and_are_recorded(tmp_path, chase_script):
+    args = ["--worlds", "sparse-forest", "--trajectories", "straight", "--seeds", "0",
+            "--seconds", "0.3", "--size", "96x72", "--oracle", "--cnn-latency-ms", "30",
+            "--modes", "fused"]
+    # with an anchor no SNN output is consistent and nothing replaces it; without one the
+    # suspicion never passes its threshold: the fused stream stays silent
+    silent = ["--fusion", "anchor_radius_px=0.001", "inconsistent_output=none",
+              "suspicion_threshold=100000", "suspicion_max=null"]
+    assert chase_script.main(["--out", str(tmp_path / "default"), *args]) == 0
+    assert chase_script.main(["--out", str(tmp_path / "silent"), *args, *silent]) == 0
+
+    def row(name):
+        with (tmp_path / name / "results.csv").open() as fh:
+            return next(csv.DictReader(fh))
+
+    assert float(row("default")["throughput_hz"]) > 50
+    assert float(row("silent")["throughput_hz"]) < 5
+    settings = json.loads((tmp_path / "silent" / "settings.json").read_text())
+    assert settings["fusion"]["inconsistent_output"] == "none"
+    with pytest.raises(ValueError, match="fusion"):
+        chase_script.main(["--out", str(tmp_path / "silent"), *args])
