@@ -50,9 +50,10 @@ def called_metrics(records: list[tuple], threshold: float, bins: tuple[str, ...]
 
 
 def score_frames(model, verifier, root: str | None, stride: int, radius: float = 50.0,
-                 top_k: int = 5) -> list[tuple]:
+                 top_k: int = 5, offset: int = 0) -> list[tuple]:
     """Runs ``model`` (eval mode), verified by ``verifier`` when given, on every ``stride``-th
-    held-out frame of the drone-videos layout at ``root`` (``None``: the shared one).
+    held-out frame, from frame ``offset``, of the drone-videos layout at ``root`` (``None``: the
+    shared one).
 
     Returns:
         ``(score, hit, has_drone, negative, distance_bin)`` per frame, for
@@ -68,7 +69,8 @@ def score_frames(model, verifier, root: str | None, stride: int, radius: float =
     from spikefuse.lit.detector import top_drone_hit
 
     dm = DroneVideoDataModule(root=root, batch_size=4, num_workers=0,
-                              eval_frame_stride=stride, augment=False)
+                              eval_frame_stride=stride, eval_frame_offset=offset,
+                              augment=False)
     dm.setup("validate")
     records = []
     with torch.no_grad():
@@ -89,6 +91,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("checkpoint", help="a DetectorModule .ckpt or an exported .pt")
     p.add_argument("--root", default=None, help="drone-videos root (the shared one)")
     p.add_argument("--stride", type=int, default=30, help="every N-th labelled frame (30)")
+    p.add_argument("--offset", type=int, default=0,
+                   help="first frame (0); e.g. 15 for the frames between the reported ones, "
+                        "to choose a setting on frames the figures do not use")
     p.add_argument("--radius", type=float, default=50.0, help="centre radius, px (50)")
     p.add_argument("--thresholds", type=float, nargs="+", default=list(THRESHOLDS))
     p.add_argument("--verifier", default="auto",
@@ -118,14 +123,15 @@ def main(argv: list[str] | None = None) -> int:
 
     vpath = resolve_verifier(args.verifier, ckpt)
     verifier = None if vpath is None else load_verifier(vpath)
-    records = score_frames(model, verifier, args.root, args.stride, args.radius, args.top_k)
+    records = score_frames(model, verifier, args.root, args.stride, args.radius, args.top_k,
+                           args.offset)
     first = called_metrics(records, 0.5, DISTANCE_BINS)
     if verifier is not None:
         print(f"verified by {vpath} (top {args.top_k} boxes; score "
               f"sqrt(detector · verifier))")
     print(f"{ckpt}: {int(first['drone_frames'])} frames with a drone, "
           f"{int(first['negative_frames'])} bird/airplane/helicopter frames "
-          f"(held-out videos, every {args.stride}th frame); centre acc (top box, any score) "
+          f"(held-out videos, every {args.stride}th frame from frame {args.offset}); centre acc (top box, any score) "
           f"{first['centre_top']:.3f}")
     head = ["threshold", "centre acc (called)", *(f"{b}" for b in DISTANCE_BINS), "false drone"]
     print(" | ".join(head))

@@ -1,8 +1,11 @@
 """Mine crops with a detector and train its second stage, the box verifier.
 
-    python train/train_verifier.py --out runs/verifier                 # shipped detector
-    python train/train_verifier.py --out runs/verifier \
-        --save spikefuse/detect/checkpoints/verifier_default.pt
+    python train/train_verifier.py --out runs/verifier2                # shipped detector
+    python train/train_verifier.py --out runs/verifier3 --background-copies 2
+
+The shipped verifier is these two combined (``train/ensemble_verifiers.py``, see
+``spikefuse.detect.infer.VERIFIER_COMMAND``); ``--save PATH`` writes the verifier there
+instead of ``OUT/verifier.pt``.
 
 1. **Mine** (:func:`spikefuse.detect.verify.mine_crops`): the detector runs on every
    ``--frame-stride``-th labelled frame of the *training* videos of each ``--root`` (split by

@@ -546,6 +546,8 @@ class DroneVideoDataModule(L.LightningDataModule):
         classes: index classes to use (``None``: all; negatives are the non-drone ones).
         frame_stride: training frame stride.
         eval_frame_stride: validation/test frame stride (``None``: ``frame_stride``).
+        eval_frame_offset: first validation/test frame (other frames of the same held-out
+            videos, e.g. to choose a setting on frames the reported figures do not use).
         include_absent: keep drone-video frames without the drone.
         include_negatives: keep airplane/bird/helicopter videos (no-drone frames).
         distractor_labels: label their objects with their own classes, for a detector with
@@ -578,6 +580,7 @@ class DroneVideoDataModule(L.LightningDataModule):
         classes: list[str] | None = None,
         frame_stride: int = 10,
         eval_frame_stride: int | None = None,
+        eval_frame_offset: int = 0,
         include_absent: bool = True,
         include_negatives: bool = True,
         distractor_labels: bool = False,
@@ -596,6 +599,8 @@ class DroneVideoDataModule(L.LightningDataModule):
         super().__init__()
         if int(batch_size) < 1 or int(num_workers) < 0:
             raise ValueError("batch_size must be ≥ 1 and num_workers ≥ 0")
+        if int(eval_frame_offset) < 0:
+            raise ValueError(f"eval_frame_offset must be ≥ 0; got {eval_frame_offset!r}")
         self.save_hyperparameters()
         self.splits: dict[str, list[VideoEntry]] | None = None
         self.datasets: dict[str, DroneFrameDataset] = {}
@@ -635,6 +640,7 @@ class DroneVideoDataModule(L.LightningDataModule):
                 hp.eval_frame_stride
             self.datasets[split] = DroneFrameDataset(
                 self._split()[split], frame_stride=stride,
+                frame_offset=0 if train else int(hp.eval_frame_offset),
                 include_absent=hp.include_absent, include_negatives=hp.include_negatives,
                 distractor_labels=hp.distractor_labels,
                 resize=hp.resize, augment=hp.augment and train, hflip_prob=hp.hflip_prob,

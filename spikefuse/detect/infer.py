@@ -2,8 +2,9 @@
 
 The shipped default detector is ``spikefuse/detect/checkpoints/fcos_tiny_default.pt`` (a
 :func:`~spikefuse.detect.save_detector` file, trained by ``configs/detector/default.yaml``)
-with its second stage ``verifier_default.pt`` (a :class:`~spikefuse.detect.verify.BoxVerifier`
-trained on that detector's boxes by ``train/train_verifier.py``); :func:`default_checkpoint`
+with its second stage ``verifier_default.pt`` (a :class:`~spikefuse.detect.verify.VerifierEnsemble`
+of two :class:`~spikefuse.detect.verify.BoxVerifier` trained on that detector's boxes by
+``train/train_verifier.py``, each crop scored as it is and mirrored); :func:`default_checkpoint`
 finds the detector and says how to make one when it is missing, :func:`resolve_verifier`
 decides which verifier goes with a detector.
 """
@@ -30,9 +31,12 @@ TRAIN_COMMAND = "python train/train.py fit --config configs/detector/default.yam
 DEFAULT_VERIFIER = DEFAULT_CHECKPOINT.parent / "verifier_default.pt"
 """The shipped detector's second stage (mined on its boxes)."""
 
-VERIFIER_COMMAND = ("python train/train_verifier.py --out runs/verifier "
+VERIFIER_COMMAND = ("python train/train_verifier.py --out runs/verifier2 && "
+                    "python train/train_verifier.py --out runs/verifier3 --background-copies 2 && "
+                    "python train/ensemble_verifiers.py runs/verifier2/verifier.pt "
+                    "runs/verifier3/verifier.pt --flip "
                     "--save spikefuse/detect/checkpoints/verifier_default.pt")
-"""The command that trains the default verifier."""
+"""The commands that train the default verifier's two members and combine them."""
 
 
 def default_checkpoint() -> Path:
@@ -118,7 +122,8 @@ class FrameDetector:
         model: a zoo detector (``nn.Module``); put in evaluation mode.
         score_threshold: a frame has a drone iff its top drone score is ≥ this.
         threads: torch intra-op threads while detecting (``None``: leave as is).
-        verifier: a second stage (:class:`~spikefuse.detect.verify.BoxVerifier`): the box is
+        verifier: a second stage (:class:`~spikefuse.detect.verify.BoxVerifier` or
+            :class:`~spikefuse.detect.verify.VerifierEnsemble`): the box is
             then the best of the top ``top_k`` drone boxes by ``sqrt(score · verifier
             probability)``, and that is the score the threshold applies to
             (:func:`~spikefuse.detect.verify.verify_output`).

@@ -21,14 +21,17 @@ stalks, masts, shorelines, roofs: the static edges a drone-sized box can fall on
 negatives, wherever no labelled object is.
 ``train/train_verifier.py`` mines and trains (:class:`spikefuse.lit.VerifierModule`).
 
-Files (:func:`save_verifier` / :func:`load_verifier`) are plain dicts read with
-``torch.load(..., weights_only=True)``.
+:class:`VerifierEnsemble` combines several verifiers (and, with ``flip``, each crop's mirror
+image) by the geometric mean of their probabilities.
+
+Files (:func:`save_verifier`, :func:`save_verifier_ensemble` / :func:`load_verifier`) are plain
+dicts read with ``torch.load(..., weights_only=True)``.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +43,7 @@ from torchvision.ops import roi_align
 from spikefuse.detect.zoo import DRONE_LABEL
 
 VERIFIER_FORMAT = "spikefuse-box-verifier-1"
+ENSEMBLE_FORMAT = "spikefuse-box-verifier-ensemble-1"
 
 
 def context_boxes(boxes: torch.Tensor, context: float, min_side_px: float) -> torch.Tensor:
@@ -136,32 +140,101 @@ class BoxVerifier(nn.Module):
         """:meth:`crops` of a float image as stored for training: ``(K, 3, S, S)`` uint8."""
         return (self.crops(image.float(), boxes).clamp(0, 1) * 255).round().to(torch.uint8)
 
-    @torch.no_grad()
     def probabilities(self, image: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
         """``(K,)`` drone probabilities of ``boxes`` on ``image`` (``(3, H, W)`` in
         ``[0, 1]``), in evaluation mode."""
-        if boxes.shape[0] == 0:
-            return torch.zeros(0)
-        was = self.training
-        self.eval()
-        try:
-            return torch.sigmoid(self(self.crops(image, boxes).to(torch.float32)))
-        finally:
-            self.train(was)
+        return _scored_in_eval_mode(
+            self, boxes, lambda: torch.sigmoid(self(self.crops(image, boxes).to(torch.float32))))
 
 
 def save_verifier(verifier: BoxVerifier, path: str | Path, **meta: Any) -> Path:
     """Writes a verifier (weights and settings, plus plain-value ``meta``) to ``path``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    state = {k: v.detach().cpu().clone() for k, v in verifier.state_dict().items()}
-    torch.save({"format": VERIFIER_FORMAT, "config": verifier.config(), "meta": dict(meta),
-                "state_dict": state}, path)
+    torch.save({"format": VERIFIER_FORMAT, **_weights(verifier), "meta": dict(meta)}, path)
     return path
 
 
-def load_verifier(path: str | Path) -> BoxVerifier:
-    """Reads a :func:`save_verifier` file safely (``weights_only=True``), in evaluation mode.
+def _weights(verifier: BoxVerifier) -> dict[str, Any]:
+    """A verifier's settings and a CPU copy of its weights, as files hold them."""
+    return {"config": verifier.config(),
+            "state_dict": {k: v.detach().cpu().clone() for k, v in verifier.state_dict().items()}}
+
+
+@torch.no_grad()
+def _scored_in_eval_mode(module: nn.Module, boxes: torch.Tensor, score) -> torch.Tensor:
+    """``score()`` run in evaluation mode without gradients (the mode restored after);
+    ``(0,)`` without boxes."""
+    if boxes.shape[0] == 0:
+        return torch.zeros(0)
+    was = module.training
+    module.eval()
+    try:
+        return score()
+    finally:
+        module.train(was)
+
+
+class VerifierEnsemble(nn.Module):
+    """Several verifiers as one: a box's probability is the geometric mean of its members'
+    (a product of experts: one confident "no" outweighs a lukewarm "yes"), over each crop and,
+    with ``flip``, its mirror image too.
+
+    The members may differ in their crop settings; each crops the boxes its own way. The
+    mirror view flips each member's crop left to right, which is the crop of the mirrored image
+    at the mirrored box.
+
+    Args:
+        members: the verifiers (at least one).
+        flip: also score the mirrored crops (test-time augmentation).
+    """
+
+    def __init__(self, members: Sequence[BoxVerifier], flip: bool = False) -> None:
+        super().__init__()
+        members = list(members)
+        if not members or not all(isinstance(m, BoxVerifier) for m in members):
+            raise ValueError("a verifier ensemble needs at least one BoxVerifier; got "
+                             f"{[type(m).__name__ for m in members]}")
+        self.members = nn.ModuleList(members)
+        self.flip = bool(flip)
+
+    def log_probabilities(self, image: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+        """``(K,)`` float64 mean log drone probability of ``boxes`` over members and views."""
+        k = boxes.shape[0]
+        crops_by_setting: dict[tuple, torch.Tensor] = {}  # members with equal settings share
+        logs = []
+        for member in self.members:
+            setting = (member.crop_size, member.context, member.min_side_px)
+            if setting not in crops_by_setting:
+                crops = member.crops(image, boxes).to(torch.float32)
+                if self.flip:
+                    crops = torch.cat([crops, torch.flip(crops, dims=[3])])
+                crops_by_setting[setting] = crops
+            logits = member(crops_by_setting[setting]).double()
+            logs += list(torch.nn.functional.logsigmoid(logits).reshape(-1, k))
+        return torch.stack(logs).mean(dim=0)
+
+    def probabilities(self, image: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+        """``(K,)`` geometric-mean drone probabilities (float32) of ``boxes`` on ``image``
+        (``(3, H, W)`` in ``[0, 1]``), in evaluation mode."""
+        return _scored_in_eval_mode(
+            self, boxes,
+            lambda: torch.exp(self.log_probabilities(image, boxes)).to(torch.float32))
+
+
+def save_verifier_ensemble(ensemble: VerifierEnsemble, path: str | Path, **meta: Any) -> Path:
+    """Writes an ensemble (each member's weights and settings, ``flip``, plain-value ``meta``)
+    to ``path``; :func:`load_verifier` reads it back."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"format": ENSEMBLE_FORMAT, "flip": ensemble.flip,
+                "members": [_weights(m) for m in ensemble.members], "meta": dict(meta)}, path)
+    return path
+
+
+def load_verifier(path: str | Path) -> BoxVerifier | VerifierEnsemble:
+    """Reads a :func:`save_verifier` or :func:`save_verifier_ensemble` file safely
+    (``weights_only=True``), in evaluation mode.
 
     Raises:
         ValueError: when the file is missing or not a verifier file.
@@ -173,11 +246,20 @@ def load_verifier(path: str | Path) -> BoxVerifier:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - torch raises many kinds here
         raise ValueError(f"cannot read the verifier {path}: {exc}") from None
-    if not isinstance(data, dict) or data.get("format") != VERIFIER_FORMAT:
-        raise ValueError(f"{path} is not a box verifier file (format {VERIFIER_FORMAT!r})")
+    fmt = data.get("format") if isinstance(data, dict) else None
+    if fmt == ENSEMBLE_FORMAT:
+        return VerifierEnsemble([_verifier_from(m) for m in data["members"]],
+                                flip=bool(data["flip"])).eval()
+    if fmt != VERIFIER_FORMAT:
+        raise ValueError(f"{path} is not a box verifier file (format {VERIFIER_FORMAT!r} or "
+                         f"{ENSEMBLE_FORMAT!r})")
+    return _verifier_from(data).eval()
+
+
+def _verifier_from(data: dict) -> BoxVerifier:
     verifier = BoxVerifier(**data["config"])
     verifier.load_state_dict(data["state_dict"])
-    return verifier.eval()
+    return verifier
 
 
 def drone_candidates(output: dict, top_k: int, min_score: float
@@ -222,8 +304,8 @@ def choose_verified_box(scores: torch.Tensor, probabilities: torch.Tensor
     return i, float(combined[i])
 
 
-def verify_output(output: dict, image: torch.Tensor, verifier: BoxVerifier, top_k: int = 5,
-                  min_score: float = 0.05) -> dict[str, torch.Tensor]:
+def verify_output(output: dict, image: torch.Tensor, verifier: BoxVerifier | VerifierEnsemble,
+                  top_k: int = 5, min_score: float = 0.05) -> dict[str, torch.Tensor]:
     """A detector output re-scored by the verifier: its one drone box is the candidate with
     the best combined score (:func:`choose_verified_box`), that score its score.
 
@@ -460,7 +542,7 @@ def mine_background_crops(frames: Iterable[tuple[torch.Tensor, dict]], verifier:
             "source": torch.full((n,), 4, dtype=torch.int64)}
 
 
-__all__ = ["VERIFIER_FORMAT", "BoxVerifier", "background_boxes", "choose_verified_box",
+__all__ = ["ENSEMBLE_FORMAT", "VERIFIER_FORMAT", "BoxVerifier", "VerifierEnsemble", "background_boxes", "choose_verified_box",
            "context_boxes", "crop_boxes", "drone_candidates", "edge_energy", "jitter_box",
            "label_candidates", "load_verifier", "mine_background_crops", "mine_crops",
-           "part_box", "save_verifier", "verify_output"]
+           "part_box", "save_verifier", "save_verifier_ensemble", "verify_output"]

@@ -167,6 +167,18 @@ def test_datamodule_loaders(tiny_root):
         DroneVideoDataModule(root=str(tiny_root), batch_size=0)
 
 
+def test_eval_frame_offset_moves_only_the_held_out_frames(tiny_root):
+    kw = dict(root=str(tiny_root), val_fraction=0.5, frame_stride=2, eval_frame_stride=4)
+    plain, shifted = DroneVideoDataModule(**kw), DroneVideoDataModule(**kw, eval_frame_offset=2)
+    for dm in (plain, shifted):
+        dm.setup("fit")
+    assert sorted({int(f) for _, f in plain.datasets["val"].items}) == [0, 4, 8]
+    assert sorted({int(f) for _, f in shifted.datasets["val"].items}) == [2, 6]
+    assert np.array_equal(plain.datasets["train"].items, shifted.datasets["train"].items)
+    with pytest.raises(ValueError, match="eval_frame_offset"):
+        DroneVideoDataModule(root=str(tiny_root), eval_frame_offset=-1)
+
+
 def test_two_roots_are_combined(tmp_path):
     a = make_tiny_layout(tmp_path / "a")
     b = make_tiny_layout(tmp_path / "b")

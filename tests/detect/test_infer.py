@@ -71,8 +71,9 @@ def test_resolve_verifier_pairs_the_shipped_verifier_with_the_shipped_detector(t
 
 
 def test_shipped_detector_comes_with_its_verifier():
-    from spikefuse.detect.verify import BoxVerifier
+    from spikefuse.detect.verify import VerifierEnsemble
 
     det = FrameDetector.from_checkpoint()
-    assert isinstance(det.verifier, BoxVerifier) and not det.verifier.training
+    assert isinstance(det.verifier, VerifierEnsemble) and not det.verifier.training
+    assert len(det.verifier.members) == 2 and det.verifier.flip
     assert FrameDetector.from_checkpoint(verifier="none").verifier is None

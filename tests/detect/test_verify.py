@@ -11,6 +11,7 @@ from spikefuse.detect import build_detector
 from spikefuse.detect.infer import FrameDetector, rgb_to_tensor
 from spikefuse.detect.verify import (
     BoxVerifier,
+    VerifierEnsemble,
     background_boxes,
     choose_verified_box,
     context_boxes,
@@ -23,6 +24,7 @@ from spikefuse.detect.verify import (
     mine_crops,
     part_box,
     save_verifier,
+    save_verifier_ensemble,
     verify_output,
 )
 from spikefuse.detect.zoo import DRONE_LABEL
@@ -137,6 +139,62 @@ def test_save_load_round_trip_gives_identical_outputs(tmp_path):
         load_verifier(tmp_path / "other.pt")
     with pytest.raises(ValueError, match="does not exist"):
         load_verifier(tmp_path / "missing.pt")
+
+
+def test_ensemble_is_the_geometric_mean_of_its_members():
+    image = torch.rand(3, 40, 40, generator=torch.Generator().manual_seed(0))
+    boxes = torch.tensor([[2.0, 2.0, 12.0, 12.0], [20.0, 5.0, 30.0, 25.0]])
+    ens = VerifierEnsemble([constant_verifier(0.2), constant_verifier(0.8)])
+    assert ens.probabilities(image, boxes).tolist() == pytest.approx([0.4, 0.4], rel=1e-6)
+    three = VerifierEnsemble([constant_verifier(0.5), constant_verifier(0.5),
+                              constant_verifier(0.004)], flip=True)
+    assert float(three.probabilities(image, boxes)[0]) == pytest.approx(0.1, rel=1e-5)
+    assert ens.probabilities(image, boxes[:0]).shape == (0,)
+    # the combined score then picks and thresholds as with one verifier
+    out = {"boxes": boxes, "scores": torch.tensor([0.9, 0.4]),
+           "labels": torch.tensor([DRONE_LABEL] * 2)}
+    got = verify_output(out, image, ens)
+    assert got["boxes"].tolist() == [boxes[0].tolist()]
+    assert float(got["scores"][0]) == pytest.approx(np.sqrt(0.9 * 0.4), rel=1e-6)
+
+
+def test_ensemble_of_one_is_its_member_and_flip_is_the_mirrored_view():
+    torch.manual_seed(3)
+    v = BoxVerifier(crop_size=32, width=4).eval()
+    with torch.no_grad():  # BN statistics away from the identity, so the views differ
+        for m in v.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-0.2, 0.2)
+                m.running_var.uniform_(0.5, 2.0)
+        v.head.weight.mul_(20.0)
+    image = torch.rand(3, 48, 64, generator=torch.Generator().manual_seed(1))
+    boxes = torch.tensor([[3.0, 4.0, 19.0, 14.0], [30.0, 10.0, 61.0, 40.0], [40, 2, 50, 9.0]])
+    assert torch.allclose(VerifierEnsemble([v]).probabilities(image, boxes),
+                          v.probabilities(image, boxes), rtol=1e-6, atol=1e-7)
+    w = image.shape[2]
+    mirrored = torch.stack([w - boxes[:, 2], boxes[:, 1], w - boxes[:, 0], boxes[:, 3]], dim=1)
+    p, q = v.probabilities(image, boxes), v.probabilities(torch.flip(image, dims=[2]), mirrored)
+    assert (p.log() - q.log()).abs().max() > 0.01  # the views differ (by 2.5 % here)
+    both = VerifierEnsemble([v], flip=True).probabilities(image, boxes)
+    assert torch.allclose(both, torch.sqrt(p * q), rtol=1e-4, atol=1e-6)
+
+
+def test_ensemble_file_round_trip(tmp_path):
+    torch.manual_seed(2)
+    a, b = BoxVerifier(crop_size=32, width=4).eval(), BoxVerifier(crop_size=16, context=3.0,
+                                                                   width=2).eval()
+    ens = VerifierEnsemble([a, b], flip=True)
+    path = save_verifier_ensemble(ens, tmp_path / "e.pt", note="test")
+    back = load_verifier(path)
+    assert isinstance(back, VerifierEnsemble) and back.flip
+    assert [m.config() for m in back.members] == [a.config(), b.config()]
+    image = torch.rand(3, 40, 50)
+    boxes = torch.tensor([[5.0, 5.0, 15.0, 20.0], [25.0, 10.0, 45.0, 30.0]])
+    assert torch.equal(ens.probabilities(image, boxes), back.probabilities(image, boxes))
+    with pytest.raises(ValueError, match="at least one BoxVerifier"):
+        VerifierEnsemble([])
+    with pytest.raises(ValueError, match="at least one BoxVerifier"):
+        VerifierEnsemble([torch.nn.Linear(2, 1)])
 
 
 def test_bad_verifier_settings_raise():

@@ -62,9 +62,10 @@ def test_shipped_detector_and_verifier_on_held_out_videos(thresholds_script, dro
         DISTANCE_BINS)
     assert verified["drone_frames"] == alone["drone_frames"] >= 50
     assert verified["negative_frames"] >= 60
-    # measured 2026-12-18 at this stride (51 drone, 76 negative frames): verified 0.863 centre,
-    # 0.079 false drones; detector alone 0.647 / 0.539 (README: every 30th frame)
+    # measured 2026-12-18 at this stride (51 drone, 76 negative frames): verified by the
+    # shipped ensemble 0.863 centre, 0.053 false drones (its first member alone: 0.863 / 0.079);
+    # detector alone 0.647 / 0.539 (README: every 30th frame)
     assert verified["centre_called"] >= 0.82
-    assert verified["false_drone"] <= 0.12
+    assert verified["false_drone"] <= 0.08
     assert verified["false_drone"] < alone["false_drone"] - 0.3
     assert verified["centre_called"] > alone["centre_called"] + 0.1
