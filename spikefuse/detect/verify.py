@@ -542,7 +542,8 @@ def mine_background_crops(frames: Iterable[tuple[torch.Tensor, dict]], verifier:
             "source": torch.full((n,), 4, dtype=torch.int64)}
 
 
-__all__ = ["ENSEMBLE_FORMAT", "VERIFIER_FORMAT", "BoxVerifier", "VerifierEnsemble", "background_boxes", "choose_verified_box",
-           "context_boxes", "crop_boxes", "drone_candidates", "edge_energy", "jitter_box",
-           "label_candidates", "load_verifier", "mine_background_crops", "mine_crops",
-           "part_box", "save_verifier", "save_verifier_ensemble", "verify_output"]
+__all__ = ["ENSEMBLE_FORMAT", "VERIFIER_FORMAT", "BoxVerifier", "VerifierEnsemble",
+           "background_boxes", "choose_verified_box", "context_boxes", "crop_boxes",
+           "drone_candidates", "edge_energy", "jitter_box", "label_candidates", "load_verifier",
+           "mine_background_crops", "mine_crops", "part_box", "save_verifier",
+           "save_verifier_ensemble", "verify_output"]
