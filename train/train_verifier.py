@@ -79,7 +79,22 @@ def split_frames(args, root: str, split: str):
 
 
 def crop_key(verifier_cfg: dict) -> dict:
-    return {k: verifier_cfg[k] for k in ("crop_size", "context", "min_side_px")}
+    from spikefuse.detect.verify import CROP_SETTINGS
+
+    return {k: verifier_cfg[k] for k in CROP_SETTINGS}
+
+
+def mine_per_root(args, roots: list[str], split: str, label: str, mine_frames) -> dict:
+    """``mine_frames(frames)`` on one split of each root, printed as it goes, joined."""
+    parts = []
+    t0 = time.perf_counter()
+    for root in roots:
+        frames, n = split_frames(args, root, split)
+        parts.append(mine_frames(frames))
+        print(f"{label}: {root}: {n} frames → {parts[-1]['labels'].numel()} crops "
+              f"({int(parts[-1]['labels'].sum())} positive), "
+              f"{time.perf_counter() - t0:.0f} s", flush=True)
+    return concat_crops(parts)
 
 
 def mine_split(args, split: str, roots: list[str], verifier_cfg: dict, model) -> dict:
@@ -92,17 +107,9 @@ def mine_split(args, split: str, roots: list[str], verifier_cfg: dict, model) ->
            "part_copies": args.part_copies}
 
     def mine() -> dict:
-        parts = []
-        t0 = time.perf_counter()
-        for root in roots:
-            frames, n = split_frames(args, root, split)
-            parts.append(mine_crops(model, frames, BoxVerifier(**verifier_cfg), args.top_k,
-                                    args.min_score, args.jitter_copies, seed=args.seed,
-                                    part_copies=args.part_copies))
-            print(f"{split}: {root}: {n} frames → {parts[-1]['labels'].numel()} crops "
-                  f"({int(parts[-1]['labels'].sum())} positive), "
-                  f"{time.perf_counter() - t0:.0f} s", flush=True)
-        return concat_crops(parts)
+        return mine_per_root(args, roots, split, split, lambda frames: mine_crops(
+            model, frames, BoxVerifier(**verifier_cfg), args.top_k, args.min_score,
+            args.jitter_copies, seed=args.seed, part_copies=args.part_copies))
 
     return cached_crops(Path(args.out) / f"crops_{split}.pt", key, mine)
 
@@ -115,15 +122,9 @@ def mine_background_split(args, roots: list[str], verifier_cfg: dict) -> dict:
            "seed": args.seed, "crop": crop_key(verifier_cfg)}
 
     def mine() -> dict:
-        parts = []
-        t0 = time.perf_counter()
-        for root in roots:
-            frames, n = split_frames(args, root, "train")
-            parts.append(mine_background_crops(frames, BoxVerifier(**verifier_cfg),
-                                               args.background_copies, seed=args.seed))
-            print(f"background: {root}: {n} frames → {parts[-1]['labels'].numel()} crops, "
-                  f"{time.perf_counter() - t0:.0f} s", flush=True)
-        return concat_crops(parts)
+        return mine_per_root(args, roots, "train", "background", lambda frames:
+                             mine_background_crops(frames, BoxVerifier(**verifier_cfg),
+                                                   args.background_copies, seed=args.seed))
 
     return cached_crops(Path(args.out) / "crops_train_background.pt", key, mine)
 

@@ -44,6 +44,8 @@ from spikefuse.detect.zoo import DRONE_LABEL
 
 VERIFIER_FORMAT = "spikefuse-box-verifier-1"
 ENSEMBLE_FORMAT = "spikefuse-box-verifier-ensemble-1"
+CROP_SETTINGS = ("crop_size", "context", "min_side_px")
+"""The :class:`BoxVerifier` arguments that decide its crops (not its classifier)."""
 
 
 def context_boxes(boxes: torch.Tensor, context: float, min_side_px: float) -> torch.Tensor:
@@ -132,6 +134,11 @@ class BoxVerifier(nn.Module):
         x = self.features(crops - 0.5)
         return self.head(x.mean(dim=(2, 3))).squeeze(1)
 
+    def crop_settings(self) -> dict[str, Any]:
+        """The :data:`CROP_SETTINGS` part of :meth:`config`: verifiers with equal ones crop
+        a box alike."""
+        return {k: self.config()[k] for k in CROP_SETTINGS}
+
     def crops(self, image: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
         """:func:`crop_boxes` with this verifier's settings."""
         return crop_boxes(image, boxes, self.crop_size, self.context, self.min_side_px)
@@ -204,7 +211,7 @@ class VerifierEnsemble(nn.Module):
         crops_by_setting: dict[tuple, torch.Tensor] = {}  # members with equal settings share
         logs = []
         for member in self.members:
-            setting = (member.crop_size, member.context, member.min_side_px)
+            setting = tuple(member.crop_settings().items())
             if setting not in crops_by_setting:
                 crops = member.crops(image, boxes).to(torch.float32)
                 if self.flip:
@@ -542,7 +549,7 @@ def mine_background_crops(frames: Iterable[tuple[torch.Tensor, dict]], verifier:
             "source": torch.full((n,), 4, dtype=torch.int64)}
 
 
-__all__ = ["ENSEMBLE_FORMAT", "VERIFIER_FORMAT", "BoxVerifier", "VerifierEnsemble",
+__all__ = ["CROP_SETTINGS", "ENSEMBLE_FORMAT", "VERIFIER_FORMAT", "BoxVerifier", "VerifierEnsemble",
            "background_boxes", "choose_verified_box", "context_boxes", "crop_boxes",
            "drone_candidates", "edge_energy", "jitter_box", "label_candidates", "load_verifier",
            "mine_background_crops", "mine_crops", "part_box", "save_verifier",
