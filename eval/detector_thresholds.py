@@ -131,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
               f"sqrt(detector · verifier))")
     print(f"{ckpt}: {int(first['drone_frames'])} frames with a drone, "
           f"{int(first['negative_frames'])} bird/airplane/helicopter frames "
-          f"(held-out videos, every {args.stride}th frame from frame {args.offset}); centre "
+          f"(held-out videos, every frame {args.stride} apart from frame {args.offset}); centre "
           f"acc (top box, any score) {first['centre_top']:.3f}")
     head = ["threshold", "centre acc (called)", *(f"{b}" for b in DISTANCE_BINS), "false drone"]
     print(" | ".join(head))

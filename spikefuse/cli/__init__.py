@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     module = importlib.import_module(args._module)
     try:
         return int(module.run(args) or 0)
-    except ValueError as exc:
+    except (ValueError, OSError) as exc:  # bad input, or a path the system refuses
         print(f"spikefuse {args.command}: error: {exc}", file=sys.stderr)
         return 1
 

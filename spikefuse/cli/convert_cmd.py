@@ -18,24 +18,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--video-mode", choices=("dvs", "diff"), default=None,
                         help="videos only: DVS emulation or frame differencing")
     parser.add_argument("--frames", choices=("embed", "reference", "drop"), default="embed",
-                        help="RGB frames: copy into the file, reference a source video beside "
-                             "it, or leave out (default: embed)")
+                        help="RGB frames: copy into the file, reference the source video (by "
+                             "its path relative to the output and its absolute path), or leave "
+                             "out (default: embed)")
     parser.add_argument("--compression", choices=("blosc-lz4", "gzip", "lzf", "none"),
                         default="blosc-lz4",
                         help="HDF5 compression (gzip: readable without hdf5plugin)")
 
 
 def run(args: argparse.Namespace) -> int:
+    from spikefuse.cli.inputs import video_reader_options
+    from spikefuse.cli.outputs import check_output
     from spikefuse.events.hdf5 import convert_to_hdf5
 
-    out = Path(args.output)
-    if out.suffix.lower() not in (".h5", ".hdf5"):
-        raise ValueError(f"output must end in .h5 or .hdf5; got {out.name}")
-    kwargs = {}
-    if args.max_frames is not None:
-        kwargs["max_frames"] = args.max_frames
-    if args.video_mode is not None:
-        kwargs["mode"] = args.video_mode
+    out = check_output(Path(args.output), args.overwrite, (".h5", ".hdf5"))
+    if args.max_frames is not None and args.max_frames < 1:
+        raise ValueError("--max-frames must be ≥ 1")
+    kwargs = video_reader_options(args.input, max_frames=("--max-frames", args.max_frames),
+                                  mode=("--video-mode", args.video_mode))
     start = time.perf_counter()
     compression = None if args.compression == "none" else args.compression
     convert_to_hdf5(args.input, out, overwrite=args.overwrite, frames=args.frames,

@@ -38,6 +38,7 @@ import json
 import time
 from pathlib import Path
 
+from spikefuse.cli.inputs import finite_float
 from spikefuse.cli.simulate_cmd import Mp4Writer, add_sim_arguments, config_from_args
 
 HELP = "write many simulated sequences (videos + frame labels + index.csv, optional recordings)"
@@ -67,6 +68,8 @@ def parse_seeds(text: str) -> list[int]:
             raise ValueError(f"--seeds must look like 0-4 or 1,3,7; got {text!r}") from None
     if not seeds:
         raise ValueError("--seeds names no seed")
+    if min(seeds) < 0:
+        raise ValueError(f"--seeds must be ≥ 0; got {text!r}")
     return sorted(seeds)
 
 
@@ -91,13 +94,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trajectories", nargs="+", default=["zigzag"],
                         help="prey trajectories: straight, sinusoid, zigzag, escape")
     parser.add_argument("--seeds", default="0-4", help="seeds, e.g. 0-4 or 1,3,7")
-    parser.add_argument("--seconds", type=float, default=3.0, help="seconds per sequence")
+    parser.add_argument("--seconds", type=finite_float, default=3.0, help="seconds per sequence")
     parser.add_argument("--out", required=True, help="output folder")
     parser.add_argument("--recordings", action="store_true",
                         help="also write each sequence's full HDF5 recording")
     parser.add_argument("--overwrite", action="store_true",
                         help="write into a folder that already holds a dataset")
-    parser.add_argument("--start-spread", type=float, default=15.0, metavar="DEG",
+    parser.add_argument("--start-spread", type=finite_float, default=15.0, metavar="DEG",
                         help="seeded spread of the prey's start bearing (±DEG) and elevation "
                              "(±DEG/2), for variety (default 15; 0 = straight ahead)")
     add_sim_arguments(parser)
@@ -125,8 +128,11 @@ def run(args: argparse.Namespace) -> int:
 
     from spikefuse.events.hdf5 import read_hdf5
     from spikefuse.sim.simulate import frame_labels, simulate
+    from spikefuse.sim.world import load_world
 
     out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file; the dataset is a folder")
     seeds = parse_seeds(args.seeds)
     if args.seconds <= 0:
         raise ValueError("--seconds must be > 0")
@@ -140,6 +146,8 @@ def run(args: argparse.Namespace) -> int:
     # validate every combination before writing anything
     configs = [config_from_args(args, world=w, seed=s, trajectory={
         "kind": tr, "start_spread_deg": args.start_spread}, **extra) for w, tr, s in jobs]
+    for cfg in configs:
+        load_world(cfg.world, **dict(cfg.world_overrides))
     for sub in ("videos", "labels") + (("recordings",) if args.recordings else ()):
         (out / sub).mkdir(parents=True, exist_ok=True)
     rows = []

@@ -24,6 +24,8 @@ import csv
 import time
 from pathlib import Path
 
+from spikefuse.cli.inputs import finite_float
+
 HELP = "the built-in closed-loop chase: CNN-only against fused, table, plots and video"
 
 _OUTPUTS = ("results.csv", "paths.png", "distance.png", "accuracy_latency.png",
@@ -36,10 +38,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trajectory", default="zigzag",
                         choices=("straight", "sinusoid", "zigzag", "escape"),
                         help="prey trajectory (zigzag)")
-    parser.add_argument("--seconds", type=float, default=4.0, help="chase length (4.0 s)")
+    parser.add_argument("--seconds", type=finite_float, default=4.0, help="chase length (4.0 s)")
     parser.add_argument("--size", default="320x240", help="camera WxH in px (320x240)")
-    parser.add_argument("--prey-speed", type=float, default=3.0, help="prey speed (3 m/s)")
-    parser.add_argument("--prey-distance", type=float, default=6.0,
+    parser.add_argument("--prey-speed", type=finite_float, default=3.0, help="prey speed (3 m/s)")
+    parser.add_argument("--prey-distance", type=finite_float, default=6.0,
                         help="prey start distance (6 m)")
     parser.add_argument("--detector", default=None, help="detector checkpoint (the shipped one)")
     parser.add_argument("--oracle", action="store_true",
@@ -48,7 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the detector's second stage: none (the default here: the "
                         "verifier, trained on real videos, rejects many simulated "
                         "dense-forest drones), auto, or a verifier file")
-    parser.add_argument("--cnn-latency-ms", type=float, default=None,
+    parser.add_argument("--cnn-latency-ms", type=finite_float, default=None,
                         help="CNN latency (default: the detector's, measured on this host)")
     parser.add_argument("--hist-bin", type=int, default=10,
                         help="the filter's layer-4 bin width in px (10)")
@@ -91,7 +93,16 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--cnn-latency-ms must be > 0")
     if args.oracle and args.detector is not None:
         raise ValueError("--oracle and --detector exclude each other")
+    sim = SimConfig(world=args.world, seconds=float(args.seconds), width=width, height=height,
+                    trajectory=TrajectoryConfig(kind=args.trajectory,
+                                                speed_m_s=float(args.prey_speed),
+                                                start_distance_m=float(args.prey_distance)),
+                    seed=int(args.seed))
+    fcfg = FilterConfig(width=width, height=height, epoch_us=sim.epoch_us,
+                        hist_bin=int(args.hist_bin))
     out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file; the demo writes a folder")
     out.mkdir(parents=True, exist_ok=True)
     existing = [name for name in _OUTPUTS if (out / name).exists()]
     if existing and not args.overwrite:
@@ -116,13 +127,6 @@ def run(args: argparse.Namespace) -> int:
             latency_ms, how = float(args.cnn_latency_ms), "given"
     print(f"[1/3] detector: {what}; latency {latency_ms:.1f} ms ({how})")
 
-    sim = SimConfig(world=args.world, seconds=float(args.seconds), width=width, height=height,
-                    trajectory=TrajectoryConfig(kind=args.trajectory,
-                                                speed_m_s=float(args.prey_speed),
-                                                start_distance_m=float(args.prey_distance)),
-                    seed=int(args.seed))
-    fcfg = FilterConfig(width=width, height=height, epoch_us=sim.epoch_us,
-                        hist_bin=int(args.hist_bin))
     results, rows, frames = {}, [], []
     for mode in ("cnn", "fused"):
         t0 = time.perf_counter()

@@ -28,6 +28,7 @@ import csv
 import time
 from pathlib import Path
 
+from spikefuse.cli.inputs import finite_float
 from spikefuse.cli.outputs import check_output, mp4_writer, staged_outputs
 
 HELP = "run a frame detector over a video, write per-frame drone boxes (CSV) and a video"
@@ -51,7 +52,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="annotated .mp4 (default: <video name>.detect.mp4 in the current "
                              "folder)")
     parser.add_argument("--no-video", action="store_true", help="do not write the video")
-    parser.add_argument("--score-threshold", type=float, default=0.5,
+    parser.add_argument("--score-threshold", type=finite_float, default=0.5,
                         help="a drone box counts as present at or above this score (0.5)")
     parser.add_argument("--verifier", default="auto",
                         help="second stage: auto (the shipped verifier with the shipped "

@@ -17,6 +17,7 @@ import json
 import time
 from pathlib import Path
 
+from spikefuse.cli.inputs import finite_float
 from spikefuse.cli.outputs import check_output, mp4_writer, staged_outputs
 
 HELP = "run the ego-motion filter, write per-epoch outputs (CSV, optional layer video)"
@@ -33,7 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sensor-size", type=int, nargs=2, metavar=("W", "H"), default=None,
                         help=".npy/.npz inputs: sensor size (default: from the file or the events)")
     parser.add_argument("--max-epochs", type=int, default=None, help="stop after this many")
-    parser.add_argument("--video-fps", type=float, default=30.0, help="video frame rate (30)")
+    parser.add_argument("--video-fps", type=finite_float, default=30.0,
+                        help="video frame rate (30)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
 
 
@@ -43,9 +45,10 @@ def add_filter_config_arguments(parser: argparse.ArgumentParser, config_flag: st
     parser.add_argument(config_flag, dest="config", default=None,
                         help="JSON file of FilterConfig fields (e.g. calibrated tables); the "
                              "options below override it")
-    parser.add_argument("--epoch-ms", type=float, default=None, help="epoch in ms (3.78)")
+    parser.add_argument("--epoch-ms", type=finite_float, default=None, help="epoch in ms (3.78)")
     parser.add_argument("--span", type=int, default=None, help="span neurons per DVS neuron (10)")
-    parser.add_argument("--threshold", type=float, default=None, help="layer-2 threshold θ (0)")
+    parser.add_argument("--threshold", type=finite_float, default=None,
+                        help="layer-2 threshold θ (0)")
     parser.add_argument("--hist-bin", type=int, default=None, help="histogram bin in px (1)")
     parser.add_argument("--min-activity", type=int, default=None,
                         help="layer-3 spikes needed for 'found' (1)")
@@ -53,6 +56,41 @@ def add_filter_config_arguments(parser: argparse.ArgumentParser, config_flag: st
                         help="events layer 1 counts (both)")
     parser.add_argument("--no-binarize", action="store_true",
                         help="count every event, not only the first per pixel and epoch")
+    parser.add_argument("--hfov", type=finite_float, default=None, metavar="DEG",
+                        help="the event camera's horizontal field of view, for a recording with "
+                             "a gyro but no intrinsics (e.g. AEDAT4): its self-velocity is then "
+                             "f·|ω| with f from this (square pixels, centred)")
+
+
+def apply_hfov(args: argparse.Namespace, rec) -> str | None:
+    """Gives ``rec`` pinhole intrinsics from ``--hfov`` when it has a gyro but none.
+
+    Args:
+        args: parsed options (``hfov``).
+        rec: the open :class:`~spikefuse.events.Recording` (changed in place).
+
+    Returns:
+        A note for the user when the recording's gyro cannot be used (no ``--hfov``), else
+        ``None``.
+
+    Raises:
+        ValueError: when ``--hfov`` is given for a recording that has intrinsics or no gyro, or
+            is out of (0, 180).
+    """
+    from spikefuse.events.recording import CameraIntrinsics
+
+    has_gyro = rec.imu is not None and rec.self_velocity is None
+    if args.hfov is None:
+        if has_gyro and rec.intrinsics is None:
+            return (f"the recording's gyro ({len(rec.imu.t_us)} samples) is not used: it has "
+                    "no camera intrinsics; pass --hfov DEG")
+        return None
+    if not has_gyro or rec.intrinsics is not None:
+        raise ValueError("--hfov is for a recording with a gyro and no intrinsics; this one "
+                         + ("has intrinsics" if rec.intrinsics is not None else
+                            "has no gyro" if rec.imu is None else "has its self-velocity"))
+    rec.intrinsics = CameraIntrinsics.from_fov(*rec.sensor_size, args.hfov)
+    return None
 
 
 def build_config(args: argparse.Namespace, sensor_size: tuple[int, int]):
@@ -115,6 +153,9 @@ def run(args: argparse.Namespace) -> int:
         cfg = build_config(args, rec.sensor_size)
         filt = StreamingFilter(cfg, path=args.path, return_maps=video_path is not None)
         filt.warm_up()  # compile the kernels before timing (numba caches them on disk)
+        note = apply_hfov(args, rec)
+        if note is not None:
+            print(f"note: {note}")
         _, v_source = velocity_source(rec)
         n = n_found = 0
         busy = 0.0
@@ -151,8 +192,8 @@ def run(args: argparse.Namespace) -> int:
                     writer.release()
         wall = time.perf_counter() - start
     rate = n / busy if busy > 0 else float("nan")
-    frac = n_found / n if n else float("nan")
-    print(f"{src.name}: {n} epochs of {cfg.epoch_us} µs, found in {frac:.1%}, "
+    found = f"found in {n_found / n:.1%}" if n else "no epoch (the input holds no events)"
+    print(f"{src.name}: {n} epochs of {cfg.epoch_us} µs, {found}, "
           f"self-velocity from {v_source}")
     print(f"filter: {rate:,.0f} outputs/s (filter only), {wall:.2f} s in all")
     print(f"wrote {out_path}" + (f" and {video_path}" if video_path is not None else ""))

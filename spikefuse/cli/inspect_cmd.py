@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 
 HELP = "show duration, events, rate, sensor size and streams of a recording"
 
@@ -33,16 +34,28 @@ def format_summary(summary: dict) -> str:
     return "\n".join(lines)
 
 
+def _json_safe(value):
+    """``value`` with NaN and infinite floats as ``None`` (JSON has no NaN)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
 def run(args: argparse.Namespace) -> int:
+    from spikefuse.cli.inputs import video_reader_options
     from spikefuse.events import open_recording
 
-    kwargs = {}
-    if args.max_frames is not None:
-        kwargs["max_frames"] = args.max_frames
+    if args.max_frames is not None and args.max_frames < 1:
+        raise ValueError("--max-frames must be ≥ 1")
+    kwargs = video_reader_options(args.path, max_frames=("--max-frames", args.max_frames))
     with open_recording(args.path, **kwargs) as rec:
         summary = {"path": str(args.path), **rec.summary()}
     if args.json:
-        print(json.dumps(summary, indent=2, default=str))
+        print(json.dumps(_json_safe(summary), indent=2, default=str))
     else:
         print(format_summary(summary))
     return 0

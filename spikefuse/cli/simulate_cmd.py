@@ -17,6 +17,8 @@ import time
 import uuid
 from pathlib import Path
 
+from spikefuse.cli.inputs import finite_float
+
 HELP = "simulate a predator-prey run in a synthetic world, write an HDF5 recording and an mp4"
 
 
@@ -26,26 +28,26 @@ def add_sim_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a preset (configs/sim/<name>.yaml or a YAML file); repeatable, "
                              "later ones override earlier ones")
     parser.add_argument("--size", default=None, metavar="WxH", help="sensor size, e.g. 640x480")
-    parser.add_argument("--hfov", type=float, default=None, metavar="DEG",
+    parser.add_argument("--hfov", type=finite_float, default=None, metavar="DEG",
                         help="horizontal field of view in degrees (default 70)")
-    parser.add_argument("--prey-speed", type=float, default=None, metavar="M_S",
+    parser.add_argument("--prey-speed", type=finite_float, default=None, metavar="M_S",
                         help="prey speed in m/s (1-10)")
-    parser.add_argument("--prey-distance", type=float, default=None, metavar="M",
+    parser.add_argument("--prey-distance", type=finite_float, default=None, metavar="M",
                         help="prey start distance ahead of the predator (m)")
     parser.add_argument("--no-prey", action="store_true", help="a prey-free run")
     parser.add_argument("--predator", default=None, metavar="PROGRAM",
                         help="predator motion: hover, constant-yaw, yaw-sweep, sinusoidal-yaw, "
                              "forward, orbit, sinusoidal-pitch, strafe")
-    parser.add_argument("--yaw-rate", type=float, default=None, metavar="RAD_S",
+    parser.add_argument("--yaw-rate", type=finite_float, default=None, metavar="RAD_S",
                         help="(peak) yaw rate of the predator program (rad/s)")
-    parser.add_argument("--predator-speed", type=float, default=None, metavar="M_S",
+    parser.add_argument("--predator-speed", type=finite_float, default=None, metavar="M_S",
                         help="speed of the forward/orbit/strafe programs (m/s)")
-    parser.add_argument("--period", type=float, default=None, metavar="S",
+    parser.add_argument("--period", type=finite_float, default=None, metavar="S",
                         help="period of the sweeping programs (s)")
-    parser.add_argument("--fps", type=float, default=None, help="RGB frames per second")
-    parser.add_argument("--depth-fps", type=float, default=None,
+    parser.add_argument("--fps", type=finite_float, default=None, help="RGB frames per second")
+    parser.add_argument("--depth-fps", type=finite_float, default=None,
                         help="depth maps per second (0: none)")
-    parser.add_argument("--velocity-noise", type=float, default=None, metavar="PERCENT",
+    parser.add_argument("--velocity-noise", type=finite_float, default=None, metavar="PERCENT",
                         help="the paper's V(1 ± noise/100) self-velocity noise, in %%")
     parser.add_argument("--no-events", action="store_true",
                         help="render frames and depth only (no DVS emulation)")
@@ -57,7 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="world name (configs/worlds) or YAML path (default sparse-forest)")
     parser.add_argument("--trajectory", default=None,
                         help="prey trajectory: straight, sinusoid, zigzag, escape")
-    parser.add_argument("--seconds", type=float, default=None, help="simulated seconds")
+    parser.add_argument("--seconds", type=finite_float, default=None, help="simulated seconds")
     parser.add_argument("--seed", type=int, default=None, help="seed of everything random")
     parser.add_argument("--out", required=True, help="output .h5 recording")
     parser.add_argument("--video", default=None, metavar="MP4",
@@ -149,7 +151,8 @@ class Mp4Writer:
             self._writer = cv2.VideoWriter(str(self._tmp), cv2.VideoWriter_fourcc(*"mp4v"),
                                            self.fps, (w, h))
             if not self._writer.isOpened():
-                raise ValueError(f"cannot open an mp4 writer for {self._tmp}")
+                raise ValueError(f"OpenCV cannot write the mp4 video {self.path} "
+                                 f"({w}×{h} frames)")
         self._writer.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
         self.frames += 1
 
@@ -174,6 +177,7 @@ class Mp4Writer:
 
 
 def run(args: argparse.Namespace) -> int:
+    from spikefuse.cli.outputs import check_output
     from spikefuse.sim.simulate import simulate
 
     out = Path(args.out)
@@ -183,9 +187,13 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"{out} exists; pass --overwrite to replace it")
     if not out.parent.is_dir():
         raise ValueError(f"the folder {out.parent} does not exist")
+    if args.video is not None and args.no_video:
+        raise ValueError("--video and --no-video contradict each other")
     video_path = None if args.no_video else Path(args.video or out.with_suffix(".mp4"))
-    if video_path is not None and video_path.exists() and not args.overwrite:
-        raise ValueError(f"{video_path} exists; pass --overwrite to replace it")
+    if video_path is not None:  # an .mp4, so never the .h5 recording itself
+        check_output(video_path, args.overwrite, (".mp4",))
+    if args.seed is not None and args.seed < 0:
+        raise ValueError(f"--seed must be ≥ 0; got {args.seed}")
     cfg = config_from_args(args)
     video = Mp4Writer(video_path, cfg.fps, overwrite=args.overwrite) if video_path else None
     stats: dict = {}

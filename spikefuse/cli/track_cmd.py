@@ -21,7 +21,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from spikefuse.cli.filter_cmd import add_filter_config_arguments, build_config
+from spikefuse.cli.filter_cmd import add_filter_config_arguments, apply_hfov, build_config
+from spikefuse.cli.inputs import finite_float
 from spikefuse.cli.outputs import check_output, mp4_writer, staged_outputs
 
 if TYPE_CHECKING:
@@ -29,7 +30,6 @@ if TYPE_CHECKING:
 
 HELP = "localize with SNN, CNN and their fusion on one latency-true clock; table, CSV, video"
 
-VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv")
 CSV_COLUMNS = ("stream", "t_us", "found", "x", "y", "latency_us", "source", "suspicion")
 
 
@@ -43,26 +43,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--verifier", default="auto",
                         help="the detector's second stage: auto (the shipped verifier with the "
                              "shipped detector), none, or a verifier file")
-    parser.add_argument("--score-threshold", type=float, default=0.5,
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch threads of the detector (and of its measured latency); "
+                             "default torch's")
+    parser.add_argument("--score-threshold", type=finite_float, default=0.5,
                         help="a drone box counts at or above this score (0.5)")
-    parser.add_argument("--cnn-latency-ms", type=float, default=None,
+    parser.add_argument("--cnn-latency-ms", type=finite_float, default=None,
                         help="CNN latency per inference (default: measured on this host)")
-    parser.add_argument("--snn-latency-ms", type=float, default=None,
+    parser.add_argument("--snn-latency-ms", type=finite_float, default=None,
                         help="SNN latency per epoch (default: measured on this host)")
     parser.add_argument("--schedule", choices=("adaptive", "fixed", "max_rate", "on_demand"),
                         default="adaptive", help="the fused system's CNN schedule (adaptive)")
-    parser.add_argument("--cnn-period-ms", type=float, default=None,
+    parser.add_argument("--cnn-period-ms", type=finite_float, default=None,
                         help="fixed period / adaptive close-prey period (default 50 epochs)")
-    parser.add_argument("--anchor-radius-px", type=float, default=None,
+    parser.add_argument("--anchor-radius-px", type=finite_float, default=None,
                         help="SNN–CNN consistency radius (default: the FusionConfig default)")
-    parser.add_argument("--snn-radius-px", type=float, default=None,
+    parser.add_argument("--snn-radius-px", type=finite_float, default=None,
                         help="SNN–SNN consistency radius (default: the FusionConfig default)")
     parser.add_argument("--miss-resets-suspicion", action="store_true",
                         help="a CNN run that finds no drone sets the suspicion to 0 "
                              "(FusionConfig.miss_resets_suspicion; the real-video setting)")
-    parser.add_argument("--radius-px", type=float, default=50.0, help="accuracy radius (50)")
-    parser.add_argument("--event-mode", choices=("dvs", "diff"), default="dvs",
-                        help="video input: DVS emulation or frame differencing (dvs)")
+    parser.add_argument("--radius-px", type=finite_float, default=50.0, help="accuracy radius (50)")
+    parser.add_argument("--event-mode", choices=("dvs", "diff"), default=None,
+                        help="video input: DVS emulation or frame differencing (default dvs)")
     parser.add_argument("--max-frames", type=int, default=None, help="video input: frames read")
     add_filter_config_arguments(parser, "--filter-config")
     parser.add_argument("--out", default=None,
@@ -83,18 +86,19 @@ def fusion_config(args: argparse.Namespace) -> FusionConfig:
 
 
 def _open_input(args: argparse.Namespace):
+    from spikefuse.cli.inputs import video_reader_options
     from spikefuse.events import open_recording
+    from spikefuse.events.video import VIDEO_SUFFIXES
 
     src = Path(args.input)
-    if src.suffix.lower() in VIDEO_SUFFIXES:
-        return open_recording(src, mode=args.event_mode,
-                              labels="auto" if args.labels is None else args.labels,
-                              max_frames=args.max_frames)
-    if args.labels is not None:
+    is_video = src.suffix.lower() in VIDEO_SUFFIXES
+    if args.labels is not None and not is_video:
         raise ValueError("--labels is for video inputs; a recording carries its ground truth")
-    if args.max_frames is not None:
-        raise ValueError("--max-frames is for video inputs")
-    return open_recording(src)
+    kwargs = video_reader_options(src, max_frames=("--max-frames", args.max_frames),
+                                  mode=("--event-mode", args.event_mode))
+    if is_video:
+        kwargs["labels"] = "auto" if args.labels is None else args.labels
+    return open_recording(src, **kwargs)
 
 
 def format_table(reports: dict) -> str:
@@ -187,14 +191,19 @@ def run(args: argparse.Namespace) -> int:
     if args.max_frames is not None and args.max_frames < 1:
         raise ValueError("--max-frames must be ≥ 1")
 
+    if args.threads is not None and args.threads < 1:
+        raise ValueError(f"--threads must be ≥ 1; got {args.threads}")
     detector = FrameDetector.from_checkpoint(args.detector, args.score_threshold,
-                                             verifier=args.verifier)
+                                             threads=args.threads, verifier=args.verifier)
     fusion = fusion_config(args)
     start = time.perf_counter()
     with _open_input(args) as rec:
         if rec.frames is None:
             raise ValueError(f"{src}: has no RGB frames for the CNN")
         cfg = build_config(args, rec.sensor_size)
+        note = apply_hfov(args, rec)
+        if note is not None:
+            print(f"note: {note}")
         sched_kwargs = {"mode": args.schedule}
         if args.cnn_period_ms is not None:
             sched_kwargs["period_us"] = int(round(args.cnn_period_ms * 1000))

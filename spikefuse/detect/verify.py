@@ -40,7 +40,7 @@ import torch
 from torch import nn
 from torchvision.ops import roi_align
 
-from spikefuse.detect.zoo import DRONE_LABEL
+from spikefuse.detect.zoo import DRONE_LABEL, load_weights_only
 
 VERIFIER_FORMAT = "spikefuse-box-verifier-1"
 ENSEMBLE_FORMAT = "spikefuse-box-verifier-ensemble-1"
@@ -249,10 +249,7 @@ def load_verifier(path: str | Path) -> BoxVerifier | VerifierEnsemble:
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"verifier file {path} does not exist")
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - torch raises many kinds here
-        raise ValueError(f"cannot read the verifier {path}: {exc}") from None
+    data = load_weights_only(path)
     fmt = data.get("format") if isinstance(data, dict) else None
     if fmt == ENSEMBLE_FORMAT:
         return VerifierEnsemble([_verifier_from(m) for m in data["members"]],

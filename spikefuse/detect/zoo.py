@@ -380,6 +380,34 @@ def grow_class_rows(old: torch.Tensor, new: torch.Tensor, key: str, old_classes:
     return out.reshape(new.shape)
 
 
+def load_weights_only(path: str | Path, map_location: str | torch.device = "cpu") -> Any:
+    """``torch.load(path, weights_only=True)``, with a one-line error naming the file.
+
+    Raises:
+        ValueError: the file is empty, not a torch file, truncated, or holds objects a
+            weights-only load refuses (the message gives torch's reason, without its advice to
+            load unsafely).
+    """
+    path = Path(path)
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - unpickling errors, truncated or non-torch files
+        head = b""
+        if path.is_file():
+            with path.open("rb") as fh:
+                head = fh.read(2)
+        if path.is_file() and not head:
+            reason = "the file is empty"
+        elif head and head != b"PK" and head[:1] != b"\x80":
+            reason = "not a torch file"
+        else:
+            lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+            reason = next((ln for ln in lines if "weights_only" not in ln
+                           and not ln.startswith("(")), type(exc).__name__)
+        raise ValueError(f"{path}: cannot be read as a weights-only torch checkpoint "
+                         f"({reason})") from None
+
+
 def load_detector(
     name: str | None,
     checkpoint_path: str | Path,
@@ -415,11 +443,7 @@ def load_detector(
     path = Path(checkpoint_path)
     if not path.is_file():
         raise ValueError(f"no such checkpoint: {path}")
-    try:
-        obj = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as exc:  # unpickling errors, truncated files, non-torch files
-        raise ValueError(f"{path}: cannot be read as a weights-only torch checkpoint: {exc}"
-                         ) from exc
+    obj = load_weights_only(path, map_location)
     state, meta = _extract_state_dict(obj, path)
     stored = meta.get("name")
     if name is None:

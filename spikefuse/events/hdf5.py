@@ -1116,7 +1116,9 @@ class Hdf5RecordingWriter:
 
         Args:
             video_path: the video file; stored relative to the HDF5 file's folder (attribute
-                ``frames_video`` of ``/frames``).
+                ``frames_video`` of ``/frames``) and, when given as an absolute path, as that
+                too (``frames_video_absolute``: read when the relative one is missing, so the
+                HDF5 file can move without its video).
             t_us: capture time of each frame in µs, shape ``(N,)``, non-decreasing; frame ``i``
                 is video frame ``start_frame + i``.
             start_frame: the video frame of frame 0 (attribute ``frames_video_start``).
@@ -1135,6 +1137,8 @@ class Hdf5RecordingWriter:
             rel = str(video)
         g = self._create_stream("frames")
         g.attrs["frames_video"] = Path(rel).as_posix()
+        if video.is_absolute():
+            g.attrs["frames_video_absolute"] = video.as_posix()
         g.attrs["frames_video_start"] = start_frame
         _new_dataset(g, "t_us", data=t.astype(np.int64))
 
@@ -2133,9 +2137,14 @@ def _read_frames(g: h5py.Group, f: h5py.File, path: Path, closers: list) -> Samp
         from spikefuse.events.video import VideoFrames
 
         video_path = path.parent / _decode(video)
+        absolute = g.attrs.get("frames_video_absolute")
+        if not video_path.is_file() and absolute is not None:
+            video_path = Path(_decode(absolute))
         if not video_path.is_file():
+            tried = video_path if absolute is None else (
+                f"{path.parent / _decode(video)} or {video_path}")
             warnings.warn(
-                f"{path}: the frames' video {video_path} is missing; reading without frames",
+                f"{path}: the frames' video {tried} is missing; reading without frames",
                 stacklevel=4,
             )
             return None

@@ -132,7 +132,8 @@ def test_save_load_round_trip_gives_identical_outputs(tmp_path):
     x = torch.rand(5, 3, 32, 32)
     assert torch.equal(v(x), w(x)) and w.config() == v.config()
     (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(ValueError, match="cannot read"):
+    with pytest.raises(ValueError, match=r"bad.pt: cannot be read as a weights-only torch "
+                                         r"checkpoint \(not a torch file\)"):
         load_verifier(tmp_path / "bad.pt")
     torch.save({"format": "other"}, tmp_path / "other.pt")
     with pytest.raises(ValueError, match="not a box verifier"):

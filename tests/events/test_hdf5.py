@@ -590,12 +590,19 @@ def test_frames_from_sibling_video(tmp_path, rng):
     with read_hdf5(tmp_path / "emb.h5") as emb, pytest.raises(ValueError, match="reference"):
         write_hdf5(emb, tmp_path / "x.h5", frames="reference")
     assert not (tmp_path / "x.h5").exists()
+    # the file moved without its video: the absolute path finds it
+    (tmp_path / "moved").mkdir()
+    os.replace(tmp_path / "ref.h5", tmp_path / "moved" / "ref.h5")
+    with read_hdf5(tmp_path / "moved" / "ref.h5") as moved:
+        np.testing.assert_array_equal(moved.frames.values[:], frames[2:8])
     (tmp_path / "cam.avi").unlink()
     with pytest.warns(UserWarning, match="missing"):
         back = read_hdf5(tmp_path / "rec.h5")
     with back:
         assert back.frames is None
         np.testing.assert_array_equal(back.events.read_all(), ev)
+    with pytest.warns(UserWarning, match=r"moved.*cam\.avi or .*cam\.avi is missing"):
+        read_hdf5(tmp_path / "moved" / "ref.h5").close()
 
 
 def test_convert_video(tmp_path, rng):

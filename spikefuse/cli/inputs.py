@@ -1,0 +1,43 @@
+"""Input options of the commands: reader options that only some inputs take."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def video_reader_options(src: str | Path, **options: tuple[str, object]) -> dict:
+    """Reader keyword arguments for the video-only options a command was given.
+
+    Args:
+        src: the input path.
+        **options: ``reader_keyword=(flag, value)``, e.g. ``max_frames=("--max-frames", 30)``;
+            a ``None`` value is an option not given.
+
+    Returns:
+        ``{reader_keyword: value}`` for the options given (empty when none was).
+
+    Raises:
+        ValueError: naming the flag, when one is given for an input that is not a video.
+    """
+    from spikefuse.events.video import VIDEO_SUFFIXES
+
+    given = {key: (flag, value) for key, (flag, value) in options.items() if value is not None}
+    if given and Path(src).suffix.lower() not in VIDEO_SUFFIXES:
+        flags = ", ".join(flag for flag, _ in given.values())
+        raise ValueError(f"{flags}: for video inputs ({'/'.join(VIDEO_SUFFIXES)}) only; "
+                         f"{Path(src).name} is not one")
+    return {key: value for key, (_, value) in given.items()}
+
+
+def finite_float(text: str) -> float:
+    """An ``argparse`` type: a float option's value, refusing ``inf`` and ``nan``."""
+    import argparse
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number; got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number; got {text!r}")
+    return value
