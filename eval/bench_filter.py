@@ -30,6 +30,7 @@ import argparse
 import datetime
 import os
 import statistics
+import sys
 import time
 
 import numpy as np
@@ -178,4 +179,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from spikefuse.cli import script_main
+
+    sys.exit(script_main(main, "bench_filter.py"))

@@ -101,4 +101,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from spikefuse.cli import script_main
+
+    sys.exit(script_main(main, "bench_onnx.py"))

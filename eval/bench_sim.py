@@ -30,6 +30,7 @@ import io
 import os
 import pstats
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -158,4 +159,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from spikefuse.cli import script_main
+
+    sys.exit(script_main(main, "bench_sim.py"))

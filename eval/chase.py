@@ -349,4 +349,6 @@ def _figures(out: Path, plots: dict[tuple, dict]) -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from spikefuse.cli import script_main
+
+    sys.exit(script_main(main, "chase.py"))

@@ -16,7 +16,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
+from spikefuse.cli.outputs import check_output
 from spikefuse.export.estimate import (
     KERNEL_SOURCE,
     PAPER_CLOCK_NS,
@@ -50,7 +52,12 @@ def main(argv=None) -> int:
                     help="events per epoch for the total (default: the paper's 1.28 M ev/s x "
                          "3.78 ms)")
     ap.add_argument("--json", default=None, help="also write the figures as JSON here")
+    ap.add_argument("--overwrite", action="store_true", help="replace an existing --json")
     args = ap.parse_args(argv)
+    if args.json:
+        check_output(Path(args.json), args.overwrite, (".json",))
+    if args.events is not None and args.events < 0:
+        raise ValueError(f"--events must be ≥ 0; got {args.events}")
 
     w, h = parse_size(args.size)
     cfg = FilterConfig(height=h, width=w, span=args.span, hist_bin=10)
@@ -97,7 +104,9 @@ def main(argv=None) -> int:
                      "memory": mem, "geometry": g.__dict__})
     print()
     l1 = estimate_cycles(geometry(qf, args.lanes[0]), iis, a).layer1_cycles(n_events)
-    print(f"Layer 1 for {n_events:,} events (the paper's 1.28 M ev/s over 3.78 ms): paper "
+    whence = ("the paper's 1.28 M ev/s over 3.78 ms" if args.events is None
+              else "given by --events")
+    print(f"Layer 1 for {n_events:,} events ({whence}): paper "
           f"{n_events * PAPER_CYCLES_PER_EVENT:,} cycles, this kernel {l1:,} cycles "
           f"({l1 * PAPER_CLOCK_NS * 1e-3:.1f} us).")
     print("  Whole epoch, layer 1 then layers 2-4 + fusion (no overlap assumed): " + "; ".join(
@@ -126,4 +135,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from spikefuse.cli import script_main
+
+    sys.exit(script_main(main, "hls_estimate.py"))

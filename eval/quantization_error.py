@@ -49,11 +49,16 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
 
+    if args.epochs < 1:
+        ap.error("--epochs must be ≥ 1")
     w, h = args.size
     cfg = FilterConfig(height=h, width=w, hist_bin=10)
     if args.state:
+        state, fields = load_state(args.state)
+        if fields is not None:
+            cfg = FilterConfig.from_dict({**fields, "width": w, "height": h})
         module = EgoMotionFilter(cfg, learnable=True)
-        module.load_state_dict(load_state(args.state))
+        module.load_state_dict(state)
     else:
         module = stand_in(cfg, args.seed)
     rng = np.random.default_rng(args.seed + 1)
@@ -83,4 +88,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from spikefuse.cli import script_main
+
+    sys.exit(script_main(main, "quantization_error.py"))

@@ -2,7 +2,7 @@
 
 Examples::
 
-    python export/to_hls.py --out hls/gen/default                     # 640x480 hard-coded
+    python export/to_hls.py --out /tmp/gen640                        # 640x480 hard-coded
     python export/to_hls.py --out /tmp/gen --size 64x48 --vectors random synthetic sim
     python export/to_hls.py --out /tmp/tuned --size 346x260 --state tuned.pt --frac-bits 8
     make -C hls csim GEN=/tmp/gen                                      # then C-simulate
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 
 def main(argv=None) -> int:
@@ -33,10 +34,20 @@ def main(argv=None) -> int:
     ap.add_argument("--epochs", type=int, default=8, help="epochs per source (8)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-fusion", action="store_true", help="no fusion vectors")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="replace a generation already in --out")
     args = ap.parse_args(argv)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file; a generation is a folder")
+    generated = sorted(p.name for p in out.glob("*") if p.name in ("sf_params.h", "manifest.json")
+                       or (p.name.startswith("golden_") and p.suffix == ".txt"))
+    if generated and not args.overwrite:
+        raise ValueError(f"{out} already holds a generation ({', '.join(generated)}); pass "
+                         "--overwrite to replace it")
 
     _, module = filter_from_args(args)
-    source = module if args.state else module.cfg
+    source = module if module.learnable else module.cfg
     ex = to_hls(source, args.out, frac_bits=args.frac_bits, lanes=args.lanes,
                 vectors=tuple(args.vectors), n_epochs=args.epochs, seed=args.seed,
                 fusion=not args.no_fusion)
@@ -51,4 +62,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from spikefuse.cli import script_main
+
+    sys.exit(script_main(main, "to_hls.py"))

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -21,6 +22,7 @@ import numpy as np
 def main(argv=None) -> int:
     import torch
 
+    from spikefuse.cli.outputs import check_output
     from spikefuse.export._scripts import add_filter_arguments, filter_from_args
     from spikefuse.export.nir import UNMAPPED, read_nir, run_nir, to_nir
     from spikefuse.snn.reference import algorithm1
@@ -29,11 +31,16 @@ def main(argv=None) -> int:
     add_filter_arguments(ap)
     ap.add_argument("--out", required=True)
     ap.add_argument("--no-depth", action="store_true")
-    ap.add_argument("--check-epochs", type=int, default=3)
+    ap.add_argument("--check-epochs", type=int, default=3,
+                    help="random epochs the written graph is checked on (≥ 1)")
+    ap.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     args = ap.parse_args(argv)
+    if args.check_epochs < 1:
+        raise ValueError(f"--check-epochs must be ≥ 1; got {args.check_epochs}")
+    check_output(Path(args.out), args.overwrite, ())
 
     cfg, module = filter_from_args(args)
-    source = module if args.state else cfg
+    source = module if module.learnable else cfg
     to_nir(source, args.out, depth=not args.no_depth)
     graph = read_nir(args.out)
     rng = np.random.default_rng(0)
@@ -44,7 +51,7 @@ def main(argv=None) -> int:
         v = rng.uniform(0, 2000, 2)
         d = None if args.no_depth else rng.uniform(0, 8, (cfg.height, cfg.width))
         got = run_nir(graph, c, v[0], v[1], d, cfg)
-        if args.state:
+        if module.learnable:
             with torch.no_grad():
                 r = module(torch.from_numpy(c)[None, None], torch.from_numpy(v)[None],
                            None if d is None else torch.from_numpy(d)[None, None])
@@ -62,4 +69,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from spikefuse.cli import script_main
+
+    sys.exit(script_main(main, "to_nir.py"))

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -25,6 +26,7 @@ import numpy as np
 def main(argv=None) -> int:
     import torch
 
+    from spikefuse.cli.outputs import check_output
     from spikefuse.export import onnx as sx
     from spikefuse.export._scripts import add_filter_arguments, filter_from_args, parse_size
 
@@ -36,14 +38,17 @@ def main(argv=None) -> int:
     f.add_argument("--excitation", choices=("shift", "conv"), default="shift")
     f.add_argument("--no-depth", action="store_true", help="no depth input")
     f.add_argument("--no-maps", action="store_true", help="do not output the layer maps")
-    f.add_argument("--out", required=True)
+    f.add_argument("--out", required=True, help="the .onnx file")
+    f.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     d = sub.add_parser("detector", help="a zoo detector (transform and postprocess included)")
     d.add_argument("--name", default="fcos_tiny")
     d.add_argument("--checkpoint", default=None, help="a save_detector checkpoint (default: "
                                                        "random weights)")
     d.add_argument("--image-size", type=parse_size, default=(640, 512), metavar="WxH")
-    d.add_argument("--out", required=True)
+    d.add_argument("--out", required=True, help="the .onnx file")
+    d.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     args = ap.parse_args(argv)
+    check_output(Path(args.out), args.overwrite, (".onnx",))
     rng = np.random.default_rng(0)
 
     if args.what == "filter":
@@ -61,9 +66,10 @@ def main(argv=None) -> int:
         got = sx.run_filter_session(sx.session(path), counts, vel, depth)
         same = all(got[i] is None or np.array_equal(got[i], ref[i].numpy())
                    for i in range(len(got)))
-        print(f"wrote {path}: filter {cfg.width}x{cfg.height}, {args.dtype}, "
-              f"{'learned' if args.state else 'hard-coded'} weights; onnxruntime vs torch on a "
-              f"random batch of 2: {'identical' if same else 'DIFFERENT'}")
+        kind = "learned" if module.learnable else "hard-coded"
+        print(f"wrote {path}: filter {cfg.width}x{cfg.height}, {args.dtype}, {kind} weights; "
+              f"onnxruntime vs torch on a random batch of 2: "
+              f"{'identical' if same else 'DIFFERENT'}")
         integer = all(bool((v == v.round()).all()) for v in module.effective_parameters().values())
         return 0 if same or not integer else 1
 
@@ -86,4 +92,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from spikefuse.cli import script_main
+
+    sys.exit(script_main(main, "to_onnx.py"))

@@ -1,7 +1,9 @@
 # spikefuse HLS project — C-simulation with g++.
 #
 #   make csim                       build and replay $(GEN)/golden_*.txt (exit status = verdict)
-#   make csim GEN=/path/to/gen      another generation (a folder written by export/to_hls.py)
+#   make csim GEN=/path/to/gen      another generation (a folder written by export/to_hls.py;
+#                                   absolute, or relative to hls/); each GEN builds in its own
+#                                   build/<GEN> unless BUILD is given
 #   make build BUILD=/tmp/b         only compile the testbench into $(BUILD)
 #   make vectors                    regenerate gen/default (640x480) and gen/small (64x48)
 #   make clean
@@ -9,7 +11,7 @@
 # Vitis HLS (csim, csynth, cosim on xc7z035 at 12 ns): vitis_hls -f run_hls.tcl (see README.md).
 
 GEN ?= gen/small
-BUILD ?= build
+BUILD ?= build/$(subst /,_,$(GEN))
 CXX ?= g++
 PYTHON ?= python
 CXXFLAGS ?= -std=c++17 -O2 -Wall -Wextra -Wno-unknown-pragmas -Wno-unused-label -ffp-contract=off
@@ -31,8 +33,8 @@ csim: $(BUILD)/tb_spikefuse
 	$(BUILD)/tb_spikefuse $(VECTORS)
 
 vectors:
-	cd .. && $(PYTHON) export/to_hls.py --out hls/gen/small --size 64x48 --hist-bin 10 --vectors random synthetic sim
-	cd .. && $(PYTHON) export/to_hls.py --out hls/gen/default --size 640x480 --hist-bin 10 --vectors synthetic --epochs 1
+	cd .. && $(PYTHON) export/to_hls.py --out hls/gen/small --size 64x48 --hist-bin 10 --vectors random synthetic sim --overwrite
+	cd .. && $(PYTHON) export/to_hls.py --out hls/gen/default --size 640x480 --hist-bin 10 --vectors synthetic --epochs 1 --overwrite
 
 clean:
 	rm -rf $(BUILD)

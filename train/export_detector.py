@@ -45,4 +45,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from spikefuse.cli import script_main
+
+    sys.exit(script_main(main, "export_detector.py"))

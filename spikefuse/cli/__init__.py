@@ -60,5 +60,16 @@ def main(argv: list[str] | None = None) -> int:
         return 1
 
 
+def script_main(main_fn, prog: str, argv: list[str] | None = None) -> int:
+    """Runs a script's ``main(argv)`` (``export/``, ``eval/``, ``train/``) as the console
+    commands run: bad input (``ValueError``) or a path the system refuses (``OSError``) is one
+    line on stderr and exit status 1, not a traceback."""
+    try:
+        return int(main_fn(argv) or 0)
+    except (ValueError, OSError) as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 1
+
+
 if __name__ == "__main__":
     sys.exit(main())

@@ -93,19 +93,57 @@ def apply_hfov(args: argparse.Namespace, rec) -> str | None:
     return None
 
 
-def build_config(args: argparse.Namespace, sensor_size: tuple[int, int]):
-    """The :class:`~spikefuse.snn.config.FilterConfig` from ``--config`` and the options."""
+def read_filter_json(path: str | Path) -> tuple[dict, tuple[list, list] | None]:
+    """A ``--config`` file: :meth:`FilterConfig.to_dict` fields (e.g. calibrated tables), or a
+    learned filter (``learned_filter.json`` of :class:`~spikefuse.lit.FilterModule`: its
+    ``config`` plus the span kernels ``span_h``/``span_v``).
+
+    Returns:
+        ``(fields, kernels)``: the config fields and ``(w_h, w_v)``, or ``None`` for a plain
+        config file.
+
+    Raises:
+        ValueError: naming the file when it is unreadable or not of either kind.
+    """
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"cannot read --config {path}: {exc}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"--config {path} must hold a JSON object of FilterConfig fields")
+    if "span_h" in data or "config" in data:
+        if not (isinstance(data.get("config"), dict) and isinstance(data.get("span_h"), list)
+                and isinstance(data.get("span_v"), list)):
+            raise ValueError(f"--config {path}: a learned filter file needs 'config', 'span_h' "
+                             "and 'span_v'")
+        return dict(data["config"]), (list(data["span_h"]), list(data["span_v"]))
+    return data, None
+
+
+def build_config(args: argparse.Namespace, sensor_size: tuple[int, int],
+                 base_fields: dict | None = None, kernels_ok: bool = False):
+    """The :class:`~spikefuse.snn.config.FilterConfig` from ``--config`` and the options.
+
+    Args:
+        args: parsed options (:func:`add_filter_config_arguments`).
+        sensor_size: the input's ``(W, H)`` px.
+        base_fields: config fields to start from when there is no ``--config`` (e.g. those a
+            training checkpoint carries).
+        kernels_ok: accept a learned filter file whose span kernels are not all ones (the
+            exports carry kernels; the streaming filter has unit kernels).
+    """
     from spikefuse.snn.config import FilterConfig
 
-    fields: dict = {}
+    fields: dict = dict(base_fields or {})
     if args.config is not None:
-        try:
-            fields = json.loads(Path(args.config).read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ValueError(f"cannot read --config {args.config}: {exc}") from None
-        if not isinstance(fields, dict):
-            raise ValueError(f"--config {args.config} must hold a JSON object of FilterConfig "
-                             "fields")
+        fields, kernels = read_filter_json(args.config)
+        if kernels is not None and not kernels_ok and any(
+                float(w) != 1.0 for w in kernels[0] + kernels[1]):
+            raise ValueError(
+                f"--config {args.config} is a learned filter with span kernels that are not all "
+                "ones; this command runs unit kernels (FilterConfig) — export it with "
+                "export/to_onnx.py, to_hls.py or to_nir.py --config, or learn tables only "
+                "(configs/filter/tables-only.yaml)")
     w, h = sensor_size
     if fields.get("width", w) != w or fields.get("height", h) != h:
         raise ValueError(f"--config is for a {fields.get('width')}×{fields.get('height')} "

@@ -16,7 +16,7 @@ def check_output(path: Path, overwrite: bool, suffixes: tuple[str, ...]) -> Path
     Args:
         path: the output file.
         overwrite: whether an existing file may be replaced (the ``--overwrite`` flag).
-        suffixes: accepted lower-case suffixes, e.g. ``(".csv",)``.
+        suffixes: accepted lower-case suffixes, e.g. ``(".csv",)`` (empty: any).
 
     Returns:
         ``path``.
@@ -26,7 +26,7 @@ def check_output(path: Path, overwrite: bool, suffixes: tuple[str, ...]) -> Path
             folder.
     """
     path = Path(path)
-    if path.suffix.lower() not in suffixes:
+    if suffixes and path.suffix.lower() not in suffixes:
         raise ValueError(f"{path}: expected a file ending in {' or '.join(suffixes)}")
     if path.exists() and not overwrite:
         raise ValueError(f"{path} exists; pass --overwrite to replace it")

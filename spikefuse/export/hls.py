@@ -311,6 +311,11 @@ def to_hls(
     unknown = set(vectors) - set(VECTOR_SOURCES)
     if unknown:
         raise ValueError(f"unknown vector source(s) {sorted(unknown)}; known: {VECTOR_SOURCES}")
+    if not vectors and not fusion:
+        raise ValueError("no golden vectors asked for (no vector source and no fusion): the "
+                         "testbench would have nothing to check")
+    if vectors and int(n_epochs) < 1:
+        raise ValueError(f"n_epochs must be ≥ 1; got {n_epochs}")
     if frac_bits is None:
         frac_bits = choose_frac_bits(source, span_weights=span_weights)
     qf, err = quantize_filter(source, frac_bits, span_weights=span_weights)
@@ -336,6 +341,8 @@ def to_hls(
         summaries[path.name] = golden.write_fusion_vectors(
             path, golden.default_fusion_sequences(seed, fusion_steps, qf.cfg.sensor_size))
         files.append(path)
+    for stale in sorted(set(out.glob("golden_*.txt")) - set(files)):
+        stale.unlink()  # vectors of an earlier generation would fail against this header
     manifest = {
         "generator": "spikefuse.export.to_hls",
         "config": qf.cfg.to_dict(),
