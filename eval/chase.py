@@ -165,7 +165,34 @@ def _summary(rows: list[dict]) -> list[dict]:
     return out
 
 
+def check_settings(args: argparse.Namespace, size: tuple[int, int], fusion: dict) -> None:
+    """Builds every setting of the protocol once, so a bad one fails before the output
+    folder (and its ``settings.json``) is written.
+
+    Raises:
+        ValueError: naming the bad setting (world, trajectory, speed, distance, latency …).
+    """
+    from spikefuse.sim.chase import ChaseConfig
+    from spikefuse.sim.simulate import SimConfig
+    from spikefuse.sim.trajectories import TrajectoryConfig
+    from spikefuse.sim.world import load_world
+    from spikefuse.snn.config import FilterConfig
+
+    if args.cnn_latency_ms is not None and not args.cnn_latency_ms > 0:
+        raise ValueError(f"--cnn-latency-ms must be > 0; got {args.cnn_latency_ms}")
+    for world in args.worlds:
+        load_world(world)
+    for traj in args.trajectories:
+        SimConfig(world=args.worlds[0], seconds=args.seconds, width=size[0], height=size[1],
+                  trajectory=TrajectoryConfig(kind=traj, speed_m_s=args.prey_speed,
+                                              start_distance_m=args.prey_distance))
+    FilterConfig(width=size[0], height=size[1], hist_bin=args.hist_bin)
+    ChaseConfig(fusion=dataclasses.replace(ChaseConfig().fusion, **fusion))
+
+
 def main(argv: list[str] | None = None) -> int:
+    from spikefuse.cli.inputs import finite_float
+
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", default="out/chase", help="output folder (out/chase)")
     p.add_argument("--worlds", nargs="+", default=list(WORLDS))
@@ -173,17 +200,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--modes", nargs="+", default=["cnn", "fused"], choices=("cnn", "fused",
                                                                              "snn"))
-    p.add_argument("--seconds", type=float, default=6.0, help="chase length (6 s)")
+    p.add_argument("--seconds", type=finite_float, default=6.0, help="chase length (6 s)")
     p.add_argument("--size", default="320x240", help="camera WxH (320x240)")
-    p.add_argument("--prey-speed", type=float, default=3.0, help="m/s (3)")
-    p.add_argument("--prey-distance", type=float, default=6.0, help="start distance, m (6)")
+    p.add_argument("--prey-speed", type=finite_float, default=3.0, help="m/s (3)")
+    p.add_argument("--prey-distance", type=finite_float, default=6.0, help="start distance, m (6)")
     p.add_argument("--detector", default=None, help="checkpoint (default: the shipped one)")
     p.add_argument("--oracle", action="store_true", help="ground truth as the CNN")
     p.add_argument("--verifier", default="none",
                    help="the detector's second stage: none (the default here: the "
                    "verifier, trained on real videos, rejects many simulated "
                    "dense-forest drones), auto, or a verifier file")
-    p.add_argument("--cnn-latency-ms", type=float, default=None,
+    p.add_argument("--cnn-latency-ms", type=finite_float, default=None,
                    help="CNN latency (default: the detector's, measured once here)")
     p.add_argument("--hist-bin", type=int, default=10,
                    help="the filter's layer-4 bin width, px (10; 1 is FilterConfig's default)")
@@ -201,6 +228,7 @@ def main(argv: list[str] | None = None) -> int:
     w, h = (int(v) for v in args.size.lower().split("x"))
     if args.jobs < 1 or not args.seconds > 0:
         raise ValueError("--jobs must be ≥ 1 and --seconds > 0")
+    check_settings(args, (w, h), fusion_overrides)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -158,8 +159,19 @@ def main(argv: list[str] | None = None) -> int:
         raise ValueError("--jobs must be ≥ 1")
     sweep = dse.load_sweep(args.config)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "results.csv"
+    sweep_path = out / "sweep.json"
+    recorded = json.loads(json.dumps(sweep, default=str))
+    if sweep_path.exists():
+        if json.loads(sweep_path.read_text()) != recorded:
+            raise ValueError(f"{out} holds a sweep with other settings ({sweep_path}); its rows "
+                             "would be mixed into this report: use another --out")
+    elif csv_path.exists():
+        print(f"warning: {csv_path} predates sweep.json: its rows' settings cannot be checked",
+              file=sys.stderr)
+    if not args.report_only:
+        out.mkdir(parents=True, exist_ok=True)
+        sweep_path.write_text(json.dumps(recorded, indent=1))
     if not args.report_only:
         cells = dse.shard(dse.expand_cells(sweep, dse.list_sequences(sweep)), args.shard)
         done = dse.read_done(csv_path)

@@ -6,6 +6,7 @@ import csv
 from pathlib import Path
 
 import pytest
+import yaml
 
 from spikefuse import dse
 from tests.conftest import load_script
@@ -44,6 +45,15 @@ def test_tiny_sweep_runs_resumes_and_reports(tmp_path, dse_script, capsys, monke
     monkeypatch.setattr(dse, "run_cell", boom)
     assert dse_script.main(args) == 0
     assert "2 done, 0 to run" in capsys.readouterr().out
+    # the same folder with other settings: refused, the rows kept as they were
+    other = tmp_path / "other.yaml"
+    text = yaml.safe_load((ROOT / "configs" / "dse" / "tiny.yaml").read_text())
+    text["fixed"]["radius_px"] = 80
+    other.write_text(yaml.safe_dump(text))
+    before = (tmp_path / "results.csv").read_bytes()
+    with pytest.raises(ValueError, match="holds a sweep with other settings"):
+        dse_script.main(["--config", str(other), "--out", str(tmp_path), "--no-progress"])
+    assert (tmp_path / "results.csv").read_bytes() == before
 
 
 def test_shards_partition_the_cells():
