@@ -140,6 +140,8 @@ def main(argv=None) -> int:
     parser.add_argument("--no-dv", action="store_true", help="skip dv-processing")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
+    if args.epochs < 1 or args.repeats < 1:
+        parser.error(f"--epochs and --repeats must be ≥ 1; got {args.epochs}, {args.repeats}")
     sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes.split(",")]
     rates = [float(r) * 1e6 for r in args.rates.split(",")]
     try:

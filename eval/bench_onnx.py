@@ -57,6 +57,8 @@ def main(argv=None) -> int:
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
+    if args.repeats < 1:
+        ap.error(f"--repeats must be ≥ 1; got {args.repeats}")
 
     w, h = (int(v) for v in args.size.lower().split("x"))
     cfg = FilterConfig(height=h, width=w, span=args.span, hist_bin=args.hist_bin)

@@ -424,6 +424,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scalesim-cache", type=Path, default=None,
                    help="JSON file of simulated layers' cycles, read and written per layer")
     args = p.parse_args(argv)
+    if not (math.isfinite(args.clock_mhz) and args.clock_mhz > 0):
+        p.error(f"--clock-mhz must be a finite number > 0; got {args.clock_mhz}")
     if args.repeats < 5:
         p.error("--repeats must be ≥ 5")
     if args.threads is not None:

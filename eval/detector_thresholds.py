@@ -22,6 +22,7 @@ separate test split. Example::
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -102,6 +103,10 @@ def main(argv: list[str] | None = None) -> int:
                         "file; each frame is scored by the best verified box of the top-k")
     p.add_argument("--top-k", type=int, default=5, help="verifier candidates per frame (5)")
     args = p.parse_args(argv)
+    if not (math.isfinite(args.radius) and args.radius > 0):
+        p.error(f"--radius must be a finite number > 0; got {args.radius}")
+    if not all(math.isfinite(t) and 0 <= t <= 1 for t in args.thresholds):
+        p.error(f"--thresholds must be numbers in [0, 1]; got {args.thresholds}")
 
     import torch
 

@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -275,6 +276,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--simulate-only", action="store_true",
                    help="only write the recordings (e.g. for configs/filter/*.yaml)")
     args = p.parse_args(argv)
+    if args.steps < 1:
+        p.error(f"--steps must be ≥ 1 (the fine-tuned row needs training); got {args.steps}")
+    if not (math.isfinite(args.radius) and args.radius > 0):
+        p.error(f"--radius must be a finite number > 0; got {args.radius}")
     from spikefuse.sim.simulate import parse_size
 
     args.size = parse_size(args.size)

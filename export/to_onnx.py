@@ -42,8 +42,11 @@ def main(argv=None) -> int:
     f.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     d = sub.add_parser("detector", help="a zoo detector (transform and postprocess included)")
     d.add_argument("--name", default="fcos_tiny")
-    d.add_argument("--checkpoint", default=None, help="a save_detector checkpoint (default: "
-                                                       "random weights)")
+    d.add_argument("--checkpoint", default=None,
+                   help="a save_detector checkpoint (default: the shipped one for fcos_tiny; "
+                        "other models need one, or --random-weights)")
+    d.add_argument("--random-weights", action="store_true",
+                   help="export the untrained model (seeded), e.g. to check a graph")
     d.add_argument("--image-size", type=parse_size, default=(640, 512), metavar="WxH")
     d.add_argument("--out", required=True, help="the .onnx file")
     d.add_argument("--overwrite", action="store_true", help="replace an existing --out")
@@ -74,10 +77,21 @@ def main(argv=None) -> int:
         return 0 if same or not integer else 1
 
     from spikefuse.detect import build_detector, load_detector
+    from spikefuse.detect.infer import default_checkpoint
 
     w, h = args.image_size
-    model = (load_detector(args.name, args.checkpoint) if args.checkpoint else
+    if args.random_weights and args.checkpoint:
+        raise ValueError("--checkpoint and --random-weights exclude each other")
+    checkpoint = args.checkpoint
+    if checkpoint is None and not args.random_weights:
+        if args.name != "fcos_tiny":
+            raise ValueError(f"{args.name} has no shipped checkpoint: give --checkpoint, or "
+                             "--random-weights for the untrained model")
+        checkpoint = default_checkpoint()
+    torch.manual_seed(0)
+    model = (load_detector(args.name, checkpoint) if checkpoint else
              build_detector(args.name)).eval()
+    what = f"weights {Path(checkpoint).name}" if checkpoint else "random weights (seed 0)"
     path = sx.detector_to_onnx(model, args.out, (w, h))
     image = torch.from_numpy(rng.random((3, h, w), dtype=np.float32))
     with torch.no_grad():
@@ -86,9 +100,11 @@ def main(argv=None) -> int:
     n_ref, n_got = len(ref["boxes"]), len(got["boxes"])
     err = float(np.abs(got["boxes"] - ref["boxes"].numpy()).max()) if n_ref == n_got and n_ref \
         else (0.0 if n_ref == n_got else float("inf"))
-    print(f"wrote {path}: {type(model).__name__}, image {w}x{h}; onnxruntime vs torch: "
-          f"{n_got} vs {n_ref} boxes, max |Δbox| {err:.3g} px")
-    return 0 if err <= sx.DETECTOR_BOX_TOL_PX else 1
+    ok = err <= sx.DETECTOR_BOX_TOL_PX
+    print(f"wrote {path}: {type(model).__name__}, {what}, image {w}x{h}; onnxruntime vs "
+          f"torch: {n_got} vs {n_ref} boxes, max |Δbox| {err:.3g} px "
+          f"({'PASS' if ok else 'FAIL'}: tolerance {sx.DETECTOR_BOX_TOL_PX:g} px)")
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":

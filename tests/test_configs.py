@@ -83,6 +83,7 @@ def test_detector_fast_dev_run(detector, tmp_path, monkeypatch):
             *_tiny_args(root, detector.stem, tmp_path)]
     cli = _train_main()(args)
     assert cli.trainer.state.finished
+    assert not list(tmp_path.rglob("*.ckpt"))  # a smoke run writes no checkpoint
 
 
 @pytest.mark.parametrize("data", DATA + TRAINERS, ids=lambda p: p.stem)

@@ -24,7 +24,7 @@ from spikefuse.detect.zoo import (  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     p.add_argument("checkpoint", help="a Lightning .ckpt (or any load_detector input)")
     p.add_argument("out", help="the .pt file to write")
     p.add_argument("--overwrite", action="store_true", help="replace an existing file")

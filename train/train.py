@@ -107,6 +107,10 @@ class SpikefuseCLI(LightningCLI):
                 if args.get("save_dir") == LOGGER_DEFAULT["save_dir"] and \
                         args.get("name") == LOGGER_DEFAULT["name"]:
                     args["name"] = defaults["name"]
+        trainer_cfg = cfg.get("trainer")
+        if ckpt is not None and trainer_cfg is not None and trainer_cfg.get("fast_dev_run"):
+            ckpt["save_last"] = False  # a smoke run writes no checkpoint (Lightning still
+            ckpt["save_top_k"] = 0     # saved 'last' into the working directory)
         if getattr(cls, "clips_own_gradients", False):
             trainer = cfg.get("trainer")
             clip = trainer.get("gradient_clip_val") if trainer is not None else None
@@ -131,5 +135,12 @@ def main(args: list[str] | None = None, run: bool = True) -> SpikefuseCLI:
     )
 
 
+def _run(argv: list[str] | None) -> int:
+    main(argv)
+    return 0
+
+
 if __name__ == "__main__":
-    main()
+    from spikefuse.cli import script_main
+
+    sys.exit(script_main(_run, "train.py"))
