@@ -51,7 +51,8 @@ def called_metrics(records: list[tuple], threshold: float, bins: tuple[str, ...]
 
 
 def score_frames(model, verifier, root: str | None, stride: int, radius: float = 50.0,
-                 top_k: int = 5, offset: int = 0) -> list[tuple]:
+                 top_k: int = 5, offset: int = 0, detector_weight: float | None = None
+                 ) -> list[tuple]:
     """Runs ``model`` (eval mode), verified by ``verifier`` when given, on every ``stride``-th
     held-out frame, from frame ``offset``, of the drone-videos layout at ``root`` (``None``: the
     shared one).
@@ -66,8 +67,10 @@ def score_frames(model, verifier, root: str | None, stride: int, radius: float =
     import torch
 
     from spikefuse.detect.data import DISTANCE_BINS, DroneVideoDataModule, target_drone_boxes
-    from spikefuse.detect.verify import verify_output
+    from spikefuse.detect.verify import DETECTOR_SCORE_WEIGHT, verify_output
     from spikefuse.lit.detector import top_drone_hit
+
+    weight = DETECTOR_SCORE_WEIGHT if detector_weight is None else detector_weight
 
     dm = DroneVideoDataModule(root=root, batch_size=4, num_workers=0,
                               eval_frame_stride=stride, eval_frame_offset=offset,
@@ -78,7 +81,8 @@ def score_frames(model, verifier, root: str | None, stride: int, radius: float =
         for images, targets in dm.val_dataloader():
             for image, pred, t in zip(images, model(images), targets, strict=True):
                 if verifier is not None:
-                    pred = verify_output(pred, image, verifier, top_k)
+                    pred = verify_output(pred, image, verifier, top_k,
+                                         detector_weight=weight)
                 score, hit = top_drone_hit(pred, t, radius)
                 d = int(t.get("distance_bin", torch.tensor(-1)))
                 records.append((score, hit, target_drone_boxes(t).shape[0] > 0,
@@ -102,6 +106,10 @@ def main(argv: list[str] | None = None) -> int:
                         "shipped verifier with the shipped detector), none, or a verifier "
                         "file; each frame is scored by the best verified box of the top-k")
     p.add_argument("--top-k", type=int, default=5, help="verifier candidates per frame (5)")
+    p.add_argument("--detector-weight", type=float, default=None, metavar="W",
+                   help="w of the combined score score^w · probability^(1-w) (default "
+                        "spikefuse.detect.verify.DETECTOR_SCORE_WEIGHT, 0.3; 0.5 before "
+                        "2026-12-18)")
     args = p.parse_args(argv)
     if not (math.isfinite(args.radius) and args.radius > 0):
         p.error(f"--radius must be a finite number > 0; got {args.radius}")
@@ -128,12 +136,17 @@ def main(argv: list[str] | None = None) -> int:
 
     vpath = resolve_verifier(args.verifier, ckpt)
     verifier = None if vpath is None else load_verifier(vpath)
+    from spikefuse.detect.verify import DETECTOR_SCORE_WEIGHT
+
+    weight = DETECTOR_SCORE_WEIGHT if args.detector_weight is None else args.detector_weight
+    if not 0 <= weight <= 1:
+        p.error(f"--detector-weight must be in [0, 1]; got {weight}")
     records = score_frames(model, verifier, args.root, args.stride, args.radius, args.top_k,
-                           args.offset)
+                           args.offset, weight)
     first = called_metrics(records, 0.5, DISTANCE_BINS)
     if verifier is not None:
         print(f"verified by {vpath} (top {args.top_k} boxes; score "
-              f"sqrt(detector · verifier))")
+              f"detector^{weight:g} · verifier^{1 - weight:g})")
     print(f"{ckpt}: {int(first['drone_frames'])} frames with a drone, "
           f"{int(first['negative_frames'])} bird/airplane/helicopter frames "
           f"(held-out videos, every frame {args.stride} apart from frame {args.offset}); centre "

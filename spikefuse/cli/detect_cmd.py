@@ -16,9 +16,9 @@ Without ``--checkpoint`` it uses the shipped default detector
 (:data:`spikefuse.detect.infer.DEFAULT_CHECKPOINT`); when that file is missing the command says
 how to train one — it never runs randomly initialised weights. With the shipped detector the
 box and score are those of its second stage (``--verifier auto``, the default: the best of the
-top five drone boxes by ``sqrt(score · verifier probability)``,
-:mod:`spikefuse.detect.verify`); ``--verifier none`` gives the detector's top box alone,
-``--verifier FILE`` another verifier.
+top five drone boxes by ``score^0.3 · verifier probability^0.7``,
+:data:`spikefuse.detect.verify.DETECTOR_SCORE_WEIGHT`); ``--verifier none`` gives the
+detector's top box alone, ``--verifier FILE`` another verifier.
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from spikefuse.detect.verify import load_verifier, verify_output
+from spikefuse.detect.verify import DETECTOR_SCORE_WEIGHT, load_verifier, verify_output
 from spikefuse.detect.zoo import DRONE_LABEL, load_detector
 from spikefuse.fusion.timeline import Detection
 
@@ -124,15 +124,17 @@ class FrameDetector:
         threads: torch intra-op threads while detecting (``None``: leave as is).
         verifier: a second stage (:class:`~spikefuse.detect.verify.BoxVerifier` or
             :class:`~spikefuse.detect.verify.VerifierEnsemble`): the box is
-            then the best of the top ``top_k`` drone boxes by ``sqrt(score · verifier
-            probability)``, and that is the score the threshold applies to
+            then the best of the top ``top_k`` drone boxes by ``score^w · verifier
+            probability^(1−w)``, and that is the score the threshold applies to
             (:func:`~spikefuse.detect.verify.verify_output`).
         top_k: the verifier's candidates per frame.
+        detector_weight: ``w`` (default
+            :data:`~spikefuse.detect.verify.DETECTOR_SCORE_WEIGHT`).
     """
 
     def __init__(self, model: nn.Module, score_threshold: float = 0.5,
                  threads: int | None = None, verifier: nn.Module | None = None,
-                 top_k: int = 5) -> None:
+                 top_k: int = 5, detector_weight: float = DETECTOR_SCORE_WEIGHT) -> None:
         if not (np.isfinite(score_threshold) and 0.0 <= score_threshold <= 1.0):
             raise ValueError(f"score_threshold must be in [0, 1]; got {score_threshold!r}")
         if threads is not None and int(threads) < 1:
@@ -144,6 +146,9 @@ class FrameDetector:
         self.threads = threads
         self.verifier = None if verifier is None else verifier.eval()
         self.top_k = int(top_k)
+        if not (np.isfinite(detector_weight) and 0.0 <= detector_weight <= 1.0):
+            raise ValueError(f"detector_weight must be in [0, 1]; got {detector_weight!r}")
+        self.detector_weight = float(detector_weight)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path | None = None, score_threshold: float = 0.5,
@@ -167,7 +172,8 @@ class FrameDetector:
                 image = rgb_to_tensor(rgb)
                 out = self.model([image])[0]
                 if self.verifier is not None:
-                    out = verify_output(out, image, self.verifier, self.top_k)
+                    out = verify_output(out, image, self.verifier, self.top_k,
+                                        detector_weight=self.detector_weight)
         finally:
             if self.threads is not None:
                 torch.set_num_threads(old)

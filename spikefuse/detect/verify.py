@@ -6,8 +6,9 @@ keeps the distant drones. :class:`BoxVerifier` looks again at each of the detect
 drone boxes — a square crop around the box with ``context`` times its size, resized to
 ``crop_size`` px — and gives the probability that it holds a drone.
 :func:`choose_verified_box` then picks the box with the highest combined score
-``sqrt(detector score · verifier probability)``; a frame has a drone iff that score reaches the
-detector's threshold (:class:`~spikefuse.detect.infer.FrameDetector` with ``verifier=``).
+``score^w · probability^(1−w)`` (``w`` = :data:`DETECTOR_SCORE_WEIGHT`); a frame has a drone iff
+that score reaches the detector's threshold (:class:`~spikefuse.detect.infer.FrameDetector` with
+``verifier=``).
 
 Training data come from the detector itself (:func:`mine_crops`): on the training videos (split
 by video, as the detector's), each of its top boxes is a positive when its centre is close to
@@ -287,13 +288,22 @@ def drone_candidates(output: dict, top_k: int, min_score: float
     return boxes[order], scores[order]
 
 
-def choose_verified_box(scores: torch.Tensor, probabilities: torch.Tensor
-                        ) -> tuple[int, float]:
-    """The box with the highest combined score ``sqrt(score · probability)``.
+DETECTOR_SCORE_WEIGHT = 0.3
+"""The detector score's exponent ``w`` in the combined score ``score^w · probability^(1−w)``
+(0.5 is the geometric mean, used until 2026-12-18). Chosen with the shipped detector and
+verifier at the threshold 0.5 among 0.5, 0.4, 0.3, 0.2, 0.1 by the rule "best centre accuracy
+with at most 5 % false drones" on held-out frames (every 30th from frame 15 and every 3rd from
+frame 1), then checked on every 3rd frame from frame 2 (README, "Detector")."""
+
+
+def choose_verified_box(scores: torch.Tensor, probabilities: torch.Tensor,
+                        detector_weight: float = DETECTOR_SCORE_WEIGHT) -> tuple[int, float]:
+    """The box with the highest combined score ``score^w · probability^(1−w)``.
 
     Args:
         scores: ``(K,)`` detector scores in ``[0, 1]``.
         probabilities: ``(K,)`` verifier probabilities.
+        detector_weight: ``w`` in ``[0, 1]`` (0: the verifier alone; 0.5: the geometric mean).
 
     Returns:
         ``(index, combined score)``; ``(-1, 0.0)`` when ``K = 0``.
@@ -301,15 +311,20 @@ def choose_verified_box(scores: torch.Tensor, probabilities: torch.Tensor
     if scores.shape != probabilities.shape:
         raise ValueError(f"scores {tuple(scores.shape)} and probabilities "
                          f"{tuple(probabilities.shape)} differ in shape")
+    if not (math.isfinite(detector_weight) and 0.0 <= detector_weight <= 1.0):
+        raise ValueError(f"detector_weight must be in [0, 1]; got {detector_weight!r}")
     if scores.numel() == 0:
         return -1, 0.0
-    combined = torch.sqrt(scores.double().clamp(min=0) * probabilities.double().clamp(min=0))
+    w = float(detector_weight)
+    combined = (scores.double().clamp(min=0) ** w) * (probabilities.double().clamp(min=0)
+                                                      ** (1.0 - w))
     i = int(torch.argmax(combined))
     return i, float(combined[i])
 
 
 def verify_output(output: dict, image: torch.Tensor, verifier: BoxVerifier | VerifierEnsemble,
-                  top_k: int = 5, min_score: float = 0.05) -> dict[str, torch.Tensor]:
+                  top_k: int = 5, min_score: float = 0.05,
+                  detector_weight: float = DETECTOR_SCORE_WEIGHT) -> dict[str, torch.Tensor]:
     """A detector output re-scored by the verifier: its one drone box is the candidate with
     the best combined score (:func:`choose_verified_box`), that score its score.
 
@@ -319,13 +334,15 @@ def verify_output(output: dict, image: torch.Tensor, verifier: BoxVerifier | Ver
         verifier: the verifier.
         top_k: candidates (:func:`drone_candidates`).
         min_score: their lowest detector score.
+        detector_weight: the combined score's ``w`` (:func:`choose_verified_box`).
 
     Returns:
         ``{"boxes" (n, 4), "scores" (n,), "labels" (n,)}`` with ``n`` 1, or 0 without a
         candidate — the same keys as a detector output, so what reads one reads this.
     """
     boxes, scores = drone_candidates(output, top_k, min_score)
-    i, combined = choose_verified_box(scores, verifier.probabilities(image, boxes))
+    i, combined = choose_verified_box(scores, verifier.probabilities(image, boxes),
+                                      detector_weight)
     if i < 0:
         return {"boxes": boxes.new_zeros((0, 4)), "scores": scores.new_zeros(0),
                 "labels": torch.zeros(0, dtype=torch.int64)}
@@ -546,8 +563,8 @@ def mine_background_crops(frames: Iterable[tuple[torch.Tensor, dict]], verifier:
             "source": torch.full((n,), 4, dtype=torch.int64)}
 
 
-__all__ = ["CROP_SETTINGS", "ENSEMBLE_FORMAT", "VERIFIER_FORMAT", "BoxVerifier", "VerifierEnsemble",
-           "background_boxes", "choose_verified_box", "context_boxes", "crop_boxes",
-           "drone_candidates", "edge_energy", "jitter_box", "label_candidates", "load_verifier",
-           "mine_background_crops", "mine_crops", "part_box", "save_verifier",
-           "save_verifier_ensemble", "verify_output"]
+__all__ = ["CROP_SETTINGS", "DETECTOR_SCORE_WEIGHT", "ENSEMBLE_FORMAT", "VERIFIER_FORMAT",
+           "BoxVerifier", "VerifierEnsemble", "background_boxes", "choose_verified_box",
+           "context_boxes", "crop_boxes", "drone_candidates", "edge_energy", "jitter_box",
+           "label_candidates", "load_verifier", "mine_background_crops", "mine_crops",
+           "part_box", "save_verifier", "save_verifier_ensemble", "verify_output"]

@@ -171,8 +171,8 @@ def test_verifier_file_rescores_the_boxes(tmp_path, video, checkpoint, capsys):
     scored = [(float(ra[7]), float(rb[7])) for ra, rb in zip(rows_a, rows_b, strict=True)
               if ra[7] and float(ra[7]) >= 0.05]  # the verifier's candidates
     assert scored
-    for s, sv in scored:  # equal probabilities: the top box, score sqrt(s · 0.25)
-        assert sv == pytest.approx(np.sqrt(s * 0.25), abs=2e-4)
+    for s, sv in scored:  # equal probabilities: the top box, score s^0.3 · 0.25^0.7
+        assert sv == pytest.approx(s ** 0.3 * 0.25 ** 0.7, abs=2e-4)
     assert "verified by v.pt" in capsys.readouterr().out
     with pytest.raises(ValueError, match="does not exist"):
         _run([str(video), "--checkpoint", str(checkpoint), "--out", str(tmp_path / "x.csv"),

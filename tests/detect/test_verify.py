@@ -10,6 +10,7 @@ import torch
 from spikefuse.detect import build_detector
 from spikefuse.detect.infer import FrameDetector, rgb_to_tensor
 from spikefuse.detect.verify import (
+    DETECTOR_SCORE_WEIGHT,
     BoxVerifier,
     VerifierEnsemble,
     background_boxes,
@@ -62,8 +63,19 @@ def test_crop_of_a_ramp_is_the_ramp():
 
 
 def test_choose_verified_box_hand_computed():
-    i, s = choose_verified_box(torch.tensor([0.9, 0.4]), torch.tensor([0.1, 0.9]))
+    i, s = choose_verified_box(torch.tensor([0.9, 0.4]), torch.tensor([0.1, 0.9]),
+                               detector_weight=0.5)
     assert i == 1 and s == pytest.approx(0.6)  # sqrt(0.09) = 0.3 < sqrt(0.36) = 0.6
+    # the default weight 0.3 leans on the verifier: 0.5^0.3 · 0.8^0.7 = 0.6948 beats
+    # 0.9^0.3 · 0.6^0.7 = 0.6777, though the geometric mean prefers the latter (0.632 < 0.735)
+    scores, probs = torch.tensor([0.9, 0.5]), torch.tensor([0.6, 0.8])
+    assert DETECTOR_SCORE_WEIGHT == 0.3
+    i, s = choose_verified_box(torch.tensor([0.5, 0.9]), torch.tensor([0.8, 0.6]))
+    assert i == 0 and s == pytest.approx(0.5 ** 0.3 * 0.8 ** 0.7)
+    assert choose_verified_box(scores, probs, detector_weight=0.5)[0] == 0
+    assert choose_verified_box(scores, probs, detector_weight=0.0) == (1, pytest.approx(0.8))
+    with pytest.raises(ValueError, match="detector_weight"):
+        choose_verified_box(scores, probs, detector_weight=1.5)
     assert choose_verified_box(torch.zeros(0), torch.zeros(0)) == (-1, 0.0)
     with pytest.raises(ValueError, match="shape"):
         choose_verified_box(torch.zeros(2), torch.zeros(3))
@@ -104,7 +116,7 @@ def test_verify_output_picks_by_the_combined_score():
     image = torch.rand(3, 32, 32, generator=torch.Generator().manual_seed(0))
     got = verify_output(out, image, constant_verifier(0.5))
     assert got["boxes"].tolist() == [[10.0, 10.0, 20.0, 20.0]]
-    assert float(got["scores"][0]) == pytest.approx(np.sqrt(0.8 * 0.5), rel=1e-6)
+    assert float(got["scores"][0]) == pytest.approx(0.8 ** 0.3 * 0.5 ** 0.7, rel=1e-6)
     none = verify_output({k: v[:0] for k, v in out.items()}, image, constant_verifier(0.5))
     assert none["boxes"].shape == (0, 4) and none["scores"].numel() == 0
 
@@ -119,9 +131,13 @@ def test_frame_detector_with_a_verifier_thresholds_the_combined_score():
     top = float(drone_candidates(raw, 5, 0.05)[1][0])
     half = FrameDetector(model, 0.0, verifier=constant_verifier(0.5))(rgb)
     assert half.box == pytest.approx(plain.box)  # equal probabilities: the top box
-    assert half.score == pytest.approx(np.sqrt(top * 0.5), rel=1e-5)
-    assert not FrameDetector(model, 0.99 * np.sqrt(top), verifier=constant_verifier(0.01))(
+    assert half.score == pytest.approx(top ** 0.3 * 0.5 ** 0.7, rel=1e-5)
+    mean = FrameDetector(model, 0.0, verifier=constant_verifier(0.5), detector_weight=0.5)(rgb)
+    assert mean.score == pytest.approx(np.sqrt(top * 0.5), rel=1e-5)
+    assert not FrameDetector(model, 0.99 * top ** 0.3, verifier=constant_verifier(0.01))(
         rgb).found
+    with pytest.raises(ValueError, match="detector_weight"):
+        FrameDetector(model, 0.5, detector_weight=-0.1)
 
 
 def test_save_load_round_trip_gives_identical_outputs(tmp_path):
@@ -156,7 +172,7 @@ def test_ensemble_is_the_geometric_mean_of_its_members():
            "labels": torch.tensor([DRONE_LABEL] * 2)}
     got = verify_output(out, image, ens)
     assert got["boxes"].tolist() == [boxes[0].tolist()]
-    assert float(got["scores"][0]) == pytest.approx(np.sqrt(0.9 * 0.4), rel=1e-6)
+    assert float(got["scores"][0]) == pytest.approx(0.9 ** 0.3 * 0.4 ** 0.7, rel=1e-6)
 
 
 def test_ensemble_of_one_is_its_member_and_flip_is_the_mirrored_view():
