@@ -63,9 +63,10 @@ def test_shipped_detector_and_verifier_on_held_out_videos(thresholds_script, dro
     assert verified["drone_frames"] == alone["drone_frames"] >= 50
     assert verified["negative_frames"] >= 60
     # measured 2026-12-18 at this stride (51 drone, 76 negative frames): verified by the
-    # shipped ensemble 0.863 centre, 0.053 false drones (its first member alone: 0.863 / 0.079);
-    # detector alone 0.647 / 0.539 (README: every 30th frame)
-    assert verified["centre_called"] >= 0.82
+    # shipped ensemble with the combined score's w = 0.3, 0.882 centre, 0.053 false drones
+    # (w = 0.5: 0.863 / 0.053; its first member alone: 0.863 / 0.079); detector alone
+    # 0.647 / 0.539 (README: every 30th frame)
+    assert verified["centre_called"] >= 0.84
     assert verified["false_drone"] <= 0.08
     assert verified["false_drone"] < alone["false_drone"] - 0.3
     assert verified["centre_called"] > alone["centre_called"] + 0.1
