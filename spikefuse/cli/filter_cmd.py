@@ -37,6 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--video-fps", type=finite_float, default=30.0,
                         help="video frame rate (30)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    add_hfov_argument(parser)
 
 
 def add_filter_config_arguments(parser: argparse.ArgumentParser, config_flag: str = "--config"
@@ -56,6 +57,10 @@ def add_filter_config_arguments(parser: argparse.ArgumentParser, config_flag: st
                         help="events layer 1 counts (both)")
     parser.add_argument("--no-binarize", action="store_true",
                         help="count every event, not only the first per pixel and epoch")
+
+
+def add_hfov_argument(parser: argparse.ArgumentParser) -> None:
+    """``--hfov`` (read by :func:`apply_hfov`; the commands that open a recording)."""
     parser.add_argument("--hfov", type=finite_float, default=None, metavar="DEG",
                         help="the event camera's horizontal field of view, for a recording with "
                              "a gyro but no intrinsics (e.g. AEDAT4): its self-velocity is then "

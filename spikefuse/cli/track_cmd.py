@@ -21,7 +21,12 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from spikefuse.cli.filter_cmd import add_filter_config_arguments, apply_hfov, build_config
+from spikefuse.cli.filter_cmd import (
+    add_filter_config_arguments,
+    add_hfov_argument,
+    apply_hfov,
+    build_config,
+)
 from spikefuse.cli.inputs import finite_float
 from spikefuse.cli.outputs import check_output, mp4_writer, staged_outputs
 
@@ -68,6 +73,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="video input: DVS emulation or frame differencing (default dvs)")
     parser.add_argument("--max-frames", type=int, default=None, help="video input: frames read")
     add_filter_config_arguments(parser, "--filter-config")
+    add_hfov_argument(parser)
     parser.add_argument("--out", default=None,
                         help="output CSV (default: <input name>.track.csv here)")
     parser.add_argument("--video", default=None,

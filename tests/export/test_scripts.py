@@ -99,7 +99,7 @@ def test_a_training_checkpoint_exports_with_its_own_settings(run, tmp_path):
     assert fields["velocity_step_px"] == 0.05 and fields["span"] == 4
     args = argparse.Namespace(size=None, state=str(tmp_path / "last.ckpt"), config=None,
                               epoch_ms=None, span=None, threshold=None, hist_bin=None,
-                              min_activity=None, polarity=None, no_binarize=False, hfov=None)
+                              min_activity=None, polarity=None, no_binarize=False)
     cfg, module = filter_from_args(args)
     assert (cfg.width, cfg.height, cfg.velocity_step_px, cfg.hist_bin) == (24, 16, 0.05, 4)
     for name, value in trained.filter.effective_parameters().items():
