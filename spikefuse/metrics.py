@@ -42,6 +42,20 @@ class LocalizationScore:
     radius_px: float
 
 
+
+def as_positions(position) -> np.ndarray:
+    """``(N, 2)`` float64 ``(x, y)`` px positions (an empty input is ``(0, 2)``).
+
+    Raises:
+        ValueError: for any other shape (a ``(2, N)`` array of x and y rows included).
+    """
+    pos = np.asarray(position, dtype=np.float64)
+    if pos.size == 0:
+        return pos.reshape(0, 2)
+    if pos.ndim != 2 or pos.shape[1] != 2:
+        raise ValueError(f"positions must be (N, 2) (x, y) px; got shape {pos.shape}")
+    return pos
+
 def score_outputs(
     t_us: np.ndarray,
     position: np.ndarray,
@@ -67,7 +81,7 @@ def score_outputs(
         ValueError: on mismatched shapes or a non-positive radius.
     """
     t = np.asarray(t_us, dtype=np.int64)
-    pos = np.asarray(position, dtype=np.float64).reshape(-1, 2)
+    pos = as_positions(position)
     claimed = np.asarray(found, dtype=bool)
     if not (t.ndim == 1 and pos.shape[0] == t.size and claimed.shape == t.shape):
         raise ValueError(
@@ -133,15 +147,16 @@ def tracking_accuracy(
         ValueError: on mismatched shapes, decreasing times or non-positive tick/radius.
     """
     t = np.asarray(t_us, dtype=np.int64)
-    pos = np.asarray(position, dtype=np.float64).reshape(-1, 2)
+    pos = as_positions(position)
     claimed = np.asarray(found, dtype=bool)
     if not (t.ndim == 1 and pos.shape[0] == t.size and claimed.shape == t.shape):
         raise ValueError(f"t_us {t.shape}, position {pos.shape} and found {claimed.shape} must "
                          "describe the same N outputs")
     if t.size > 1 and np.any(np.diff(t) < 0):
         raise ValueError("output times must not decrease")
-    if not (tick_us > 0 and radius_px > 0):
-        raise ValueError(f"tick_us and radius_px must be > 0; got {tick_us}, {radius_px}")
+    if not (tick_us >= 1 and int(tick_us) == tick_us and radius_px > 0):
+        raise ValueError(f"tick_us must be a whole number of µs ≥ 1 and radius_px > 0; got "
+                         f"{tick_us}, {radius_px}")
     if len(truth) == 0:
         return float("nan")
     start = int(truth.t_us[0]) if start_us is None else int(start_us)

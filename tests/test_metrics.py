@@ -79,3 +79,15 @@ def test_f_beta_hand_cases():
     assert f_beta(0.8, 0.4, 2.0) == pytest.approx(5 * 0.32 / (4 * 0.8 + 0.4))
     assert f_beta(float("nan"), 0.0) == 0.0  # visible, never answered: nothing right
     assert math.isnan(f_beta(1.0, float("nan")))  # never visible: undefined
+
+
+def test_positions_must_be_n_by_2_and_ticks_whole_us():
+    truth = GroundTruth(np.array([0, 1000]), np.array([[10.0, 10.0], [10.0, 10.0]]),
+                        np.zeros((2, 4)), np.array([True, True]))
+    t, found = np.array([0, 1000]), np.array([True, True])
+    xy = np.array([[10.0, 10.0], [10.0, 10.0]])
+    assert score_outputs(t, xy, found, truth).accuracy == 1.0
+    with pytest.raises(ValueError, match=r"positions must be \(N, 2\)"):
+        score_outputs(np.arange(3), np.zeros((2, 3)), np.ones(3, bool), truth)
+    with pytest.raises(ValueError, match="tick_us"):
+        tracking_accuracy(t, xy, found, truth, tick_us=0.5)

@@ -32,7 +32,11 @@ class Epoch(NamedTuple):
 
 
 def _check_epoch_us(epoch_us) -> int:
-    if isinstance(epoch_us, bool) or int(epoch_us) != epoch_us or epoch_us <= 0:
+    try:
+        whole = int(epoch_us) == epoch_us
+    except (TypeError, ValueError, OverflowError):
+        whole = False
+    if isinstance(epoch_us, bool) or not whole or epoch_us <= 0:
         raise ValueError(f"epoch_us must be a positive integer number of µs; got {epoch_us!r}")
     return int(epoch_us)
 
@@ -95,6 +99,10 @@ def iter_epochs(
         if t.size == 0:
             return
         t_end_us = int(t[-1])
+    if t.size > 1 and bool((np.diff(t) < 0).any()):
+        i = int(np.argmax(np.diff(t) < 0)) + 1
+        raise ValueError(f"events must be sorted by time; t decreases at event {i} "
+                         f"({int(t[i - 1])} → {int(t[i])} µs)")
     edges = epoch_edges(t_start_us, t_end_us, epoch_us)
     idx = epoch_indices(t, edges)
     for k in range(edges.size - 1):
@@ -104,7 +112,7 @@ def iter_epochs(
 @numba.njit(cache=True, nogil=True)
 def _first_outside(x, y, width, height):
     for i in range(x.shape[0]):
-        if x[i] >= width or y[i] >= height:
+        if x[i] < 0 or y[i] < 0 or x[i] >= width or y[i] >= height:
             return i
     return -1
 
@@ -202,7 +210,7 @@ class CountFrameBuffer:
             _accumulate(x, y, self.frame)
         else:
             _recount(self._prev_x, self._prev_y, x, y, self.frame)
-        self._prev_x, self._prev_y = x, y
+        self._prev_x, self._prev_y = x.copy(), y.copy()  # the caller may reuse its array
         return self.frame
 
     def reset(self) -> None:

@@ -771,6 +771,11 @@ def _new_dataset(group: h5py.Group, name: str, **kwargs) -> h5py.Dataset:
     return group.create_dataset(name, track_times=False, track_order=False, **kwargs)
 
 
+_OTHER_FORMATS = (".npz", ".npy", ".aedat4", ".mp4", ".avi", ".mov", ".mkv", ".csv", ".txt",
+                  ".json", ".pt", ".ckpt", ".onnx")
+"""Suffixes of other formats: an HDF5 file is never written under them."""
+
+
 class Hdf5RecordingWriter:
     """Writes a recording to the project's HDF5 format piece by piece, in bounded memory.
 
@@ -826,6 +831,9 @@ class Hdf5RecordingWriter:
         intrinsics: CameraIntrinsics | None = None,
     ):
         self.path = Path(path)
+        if self.path.suffix.lower() in _OTHER_FORMATS:
+            raise ValueError(f"{self.path}: a {self.path.suffix} name for an HDF5 file (it could "
+                             "not be opened as what its name says); use .h5 or .hdf5")
         self.sensor_size = check_sensor_size(sensor_size)
         self.overwrite = bool(overwrite)
         self._chunk = _check_positive_int(chunk_events, "chunk_events")
@@ -958,7 +966,7 @@ class Hdf5RecordingWriter:
         self._extend_index(t, t_last)
         self._last_t = t_last
         self._n_appended += ev.size
-        self._pending.append(ev)
+        self._pending.append(ev.copy())  # the caller may reuse its buffer before the flush
         self._pending_n += ev.size
         if self._pending_n >= self._chunk:
             self._flush_events(final=False)

@@ -16,6 +16,7 @@ e.g. ``[('x', '<i2'), ('y', '<i2'), ('t', '<i8'), ('p', '<i1')]``, load as they 
     frames_t_us            int64 (N,) µs       frames uint8 (N, H_f, W_f, 3) RGB
     gt_t_us                int64 (N,) µs       gt_center (N, 2) px, gt_box (N, 4) px (x, y, w, h),
                                                gt_visible (N,) bool, gt_distance_m (N,) m
+    gt_labelled_until_us   int64 (1,) µs: end of the labelled span (optional)
     intrinsics             float64 (6,): fx, fy, cx, cy (px), width, height (px)
     intrinsics_distortion  float64 (K,): OpenCV distortion coefficients
     provenance_json        0-d unicode string: JSON object of provenance strings
@@ -492,6 +493,7 @@ def _read_npz(archive: _NpzArchive, size_arg, key: str | None) -> Recording:
                 get("gt_visible", "gt_t_us"),
                 _floats(archive["gt_distance_m"], f"{path} [gt_distance_m]")
                 if "gt_distance_m" in archive else None,
+                labelled_until_us=_one_int(archive, "gt_labelled_until_us", path),
             )
         except ValueError as exc:
             raise ValueError(f"{path}: ground truth: {exc}") from None
@@ -549,6 +551,15 @@ def _npz_events(archive: _NpzArchive, key: str | None) -> np.ndarray:
         f"{path}: no events: expected an 'events' structured array (or separate t, x, y, p "
         f"arrays); arrays: {sorted(keys)}"
     )
+
+
+def _one_int(archive, key: str, path) -> int | None:
+    if key not in archive:
+        return None
+    arr = _ints(archive[key], f"{path} [{key}]")
+    if arr.size != 1:
+        raise ValueError(f"{path} [{key}]: expected one integer; got {arr.size}")
+    return int(arr[0])
 
 
 def _ints(arr: np.ndarray, source: str) -> np.ndarray:
@@ -628,6 +639,8 @@ def write_numpy(recording: Recording, path: str | Path, *, overwrite: bool = Fal
     if gt is not None:
         arrays.update(gt_t_us=gt.t_us, gt_center=gt.center, gt_box=gt.box,
                       gt_visible=gt.visible, gt_distance_m=gt.distance_m)
+        if gt.labelled_until_us is not None:
+            arrays["gt_labelled_until_us"] = np.array([gt.labelled_until_us], np.int64)
     k = recording.intrinsics
     if k is not None:
         arrays["intrinsics"] = np.array([k.fx, k.fy, k.cx, k.cy, k.width, k.height], np.float64)

@@ -139,7 +139,10 @@ class ImuData:
     accel: np.ndarray | None = None
 
     def __post_init__(self):
-        t = np.asarray(self.t_us, dtype=np.int64)
+        raw = np.asarray(self.t_us)
+        if raw.dtype.kind == "f" and not bool(np.all(np.isfinite(raw) & (raw == np.round(raw)))):
+            raise ValueError("imu: t_us must be whole µs (got fractional or non-finite times)")
+        t = raw.astype(np.int64)
         gyro = np.asarray(self.gyro, dtype=np.float64)
         if t.ndim != 1 or t.size == 0:
             raise ValueError("imu: t_us must be a non-empty 1-D array")
@@ -295,6 +298,10 @@ class Recording:
             shape = tuple(np.shape(self.frames.values)[1:])
             if len(shape) != 3 or shape[2] != 3:
                 raise ValueError(f"frames must be RGB (N, H, W, 3); got per-frame shape {shape}")
+        k = self.intrinsics
+        if k is not None and (k.width, k.height) != (width, height):
+            raise ValueError(f"the intrinsics are for a {k.width}×{k.height} sensor; the events' "
+                             f"is {width}×{height} (the gyro's self-velocity would be mis-scaled)")
 
     @property
     def num_events(self) -> int:

@@ -36,7 +36,8 @@ def empty_events(n: int = 0) -> np.ndarray:
 
 
 def make_events(t, x, y, p=None) -> np.ndarray:
-    """Builds an event array from per-field sequences.
+    """Builds an event array from per-field sequences, in the order given (not sorted, not
+    checked for order: :func:`validate_events` checks it).
 
     Args:
         t: timestamps in µs, shape ``(N,)``.
@@ -192,7 +193,7 @@ def check_sensor_size(sensor_size) -> tuple[int, int]:
     """
     try:
         width, height = (int(v) for v in sensor_size)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ValueError(f"sensor_size must be (W, H); got {sensor_size!r}") from None
     if width != sensor_size[0] or height != sensor_size[1]:
         raise ValueError(f"sensor_size must be integers (W, H); got {sensor_size!r}")

@@ -25,6 +25,7 @@ minus the time of the newest sensor data it used): SNN-only, CNN-only, fused.
 
 from __future__ import annotations
 
+import math
 from bisect import bisect_right
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -38,7 +39,9 @@ from spikefuse.fusion.tracker import (
     CnnResult,
     FusionConfig,
     FusionTracker,
+    apply_cnn_result,
 )
+from spikefuse.metrics import as_positions
 
 SCHEDULE_MODES = ("max_rate", "fixed", "adaptive", "on_demand")
 
@@ -72,13 +75,15 @@ class CnnSchedule:
     def __post_init__(self) -> None:
         if self.mode not in SCHEDULE_MODES:
             raise ValueError(f"mode must be one of {SCHEDULE_MODES}; got {self.mode!r}")
-        for name in ("period_us", "far_period_us"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0 µs; got {getattr(self, name)!r}")
-        if self.on_demand_fallback_us is not None and not self.on_demand_fallback_us > 0:
-            raise ValueError(f"on_demand_fallback_us must be > 0 or None; got "
-                             f"{self.on_demand_fallback_us!r}")
-        if not self.area_threshold_px2 >= 0:
+        for name in ("period_us", "far_period_us", "on_demand_fallback_us"):
+            v = getattr(self, name)
+            if v is None and name == "on_demand_fallback_us":
+                continue
+            if isinstance(v, bool) or not isinstance(v, int | float) or not (
+                    math.isfinite(v) and v >= 1):
+                raise ValueError(f"{name} must be a finite number of µs ≥ 1; got {v!r}")
+        if not (isinstance(self.area_threshold_px2, int | float)
+                and math.isfinite(self.area_threshold_px2) and self.area_threshold_px2 >= 0):
             raise ValueError(f"area_threshold_px2 must be ≥ 0; got {self.area_threshold_px2!r}")
 
     def period_after(self, last: CnnResult | None) -> int | None:
@@ -138,9 +143,15 @@ class FrameTimes:
 
 
 def detection_to_result(det: Detection, frame_t_us: int, available_t_us: int) -> CnnResult:
-    """A :class:`Detection` as the fusion's :class:`CnnResult` (the box centre)."""
+    """A :class:`Detection` as the fusion's :class:`CnnResult` (the box centre).
+
+    Raises:
+        ValueError: when a found detection's box is not four finite numbers.
+    """
     if det.found and det.box is not None:
         x0, y0, x1, y1 = (float(v) for v in det.box)
+        if not all(math.isfinite(v) for v in (x0, y0, x1, y1)):
+            raise ValueError(f"the detector found a drone with a non-finite box {det.box!r}")
         return CnnResult(int(frame_t_us), int(available_t_us), True,
                          ((x0 + x1) / 2, (y0 + y1) / 2), (x0, y0, x1, y1), float(det.score))
     return CnnResult(int(frame_t_us), int(available_t_us), False, (0.0, 0.0), None,
@@ -336,13 +347,16 @@ class FusionTimeline:
         snn.position.append(snn_pos)
         snn.found.append(bool(snn_found))
         snn.latency_us.append(a - e)
-        out = self.tracker.step(bool(snn_found), snn_pos, a, results)
+        shown = self.tracker.state  # the anchor an anchor output shows: after the new CNN
+        for r in results:           # results, before the SNN output moves it
+            shown = apply_cnn_result(shown, r, self.tracker.config)
+        out = self.tracker.step(bool(snn_found), snn_pos, a, results, data_t_us=e)
         f_t = a + self.fusion_latency_us
         fused = self.streams["fused"]
         fused.t_us.append(f_t)
         fused.position.append(out.position)
         fused.found.append(out.found)
-        data_t = self.tracker.state.anchor_t_us if out.source == SOURCE_ANCHOR else e
+        data_t = shown.anchor_t_us if out.source == SOURCE_ANCHOR else e
         fused.latency_us.append(f_t - min(data_t, e))
         fused.source.append(out.source)
         fused.suspicion.append(out.suspicion)
@@ -401,7 +415,7 @@ def run_timeline(
     """
     ends = np.asarray(epoch_end_us, dtype=np.int64)
     found = np.asarray(snn_found, dtype=bool)
-    pos = np.asarray(snn_position, dtype=np.float64).reshape(-1, 2)
+    pos = as_positions(snn_position)
     if not (ends.ndim == 1 and found.shape == ends.shape and pos.shape[0] == ends.size):
         raise ValueError(f"epoch_end_us {ends.shape}, snn_found {found.shape} and snn_position "
                          f"{pos.shape} must describe the same N epochs")

@@ -15,6 +15,7 @@ measured on this host, the SNN's is the measured median per-epoch processing tim
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -170,15 +171,27 @@ def track_recording(
     Returns:
         The :class:`TrackResult`.
     """
-    if not cnn_latency_us > 0:
-        raise ValueError(f"cnn_latency_us must be > 0; got {cnn_latency_us!r}")
+    # every input checked before the filter and the CNN run
+    if isinstance(cnn_latency_us, bool) or not (
+            isinstance(cnn_latency_us, int | np.integer | float) and math.isfinite(cnn_latency_us)
+            and cnn_latency_us >= 1 and int(cnn_latency_us) == cnn_latency_us):
+        raise ValueError(f"cnn_latency_us must be a whole number of µs ≥ 1; got "
+                         f"{cnn_latency_us!r}")
+    if snn_latency_us is not None and not (int(snn_latency_us) == snn_latency_us
+                                           and snn_latency_us >= 0):
+        raise ValueError(f"snn_latency_us must be a whole number of µs ≥ 0 or None; got "
+                         f"{snn_latency_us!r}")
+    if not (isinstance(radius_px, int | float) and math.isfinite(radius_px) and radius_px > 0):
+        raise ValueError(f"radius_px must be a finite number > 0; got {radius_px!r}")
+    if max_epochs is not None and not (int(max_epochs) == max_epochs and max_epochs >= 1):
+        raise ValueError(f"max_epochs must be ≥ 1 or None; got {max_epochs!r}")
+    if recording.frames is None:
+        raise ValueError("the recording has no RGB frames for the CNN")
     snn = run_filter(recording, filter_config, max_epochs)
     if snn.epoch_end_us.size == 0:
         raise ValueError("the recording holds no epoch of events")
     if snn_latency_us is None:
         snn_latency_us = int(round(float(np.median(snn.epoch_ms)) * 1000))
-    if recording.frames is None:
-        raise ValueError("the recording has no RGB frames for the CNN")
     if detect_by_index:
         answers: dict[int, Detection] = {}
 

@@ -39,6 +39,7 @@ C++ port compares the same numbers).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from typing import Literal, NamedTuple
 
@@ -109,15 +110,13 @@ class FusionConfig:
     def __post_init__(self) -> None:
         for name in ("snn_radius_px", "anchor_radius_px"):
             v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
+            if not (_is_real(v) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0 px; got {v!r}")
-        if int(self.suspicion_threshold) != self.suspicion_threshold or \
-                self.suspicion_threshold < 0:
+        if not (_is_whole(self.suspicion_threshold) and self.suspicion_threshold >= 0):
             raise ValueError(f"suspicion_threshold must be an integer ≥ 0; got "
                              f"{self.suspicion_threshold!r}")
         if self.suspicion_max is not None and not (
-                int(self.suspicion_max) == self.suspicion_max
-                and self.suspicion_max > self.suspicion_threshold):
+                _is_whole(self.suspicion_max) and self.suspicion_max > self.suspicion_threshold):
             raise ValueError(f"suspicion_max must be an integer > suspicion_threshold "
                              f"({self.suspicion_threshold}) or None; got {self.suspicion_max!r}")
         if self.consistent_output not in ("snn", "anchor"):
@@ -126,9 +125,18 @@ class FusionConfig:
         if self.inconsistent_output not in ("anchor", "none"):
             raise ValueError(f"inconsistent_output must be 'anchor' or 'none'; got "
                              f"{self.inconsistent_output!r}")
-        if self.anchor_max_age_us is not None and not self.anchor_max_age_us > 0:
+        if self.anchor_max_age_us is not None and not (
+                _is_real(self.anchor_max_age_us) and self.anchor_max_age_us > 0):
             raise ValueError(f"anchor_max_age_us must be > 0 or None; got "
                              f"{self.anchor_max_age_us!r}")
+
+
+def _is_real(v) -> bool:
+    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
+
+
+def _is_whole(v) -> bool:
+    return _is_real(v) and math.isfinite(v) and float(v) == int(v)
 
 
 class CnnResult(NamedTuple):
@@ -225,6 +233,7 @@ def fusion_step(
     t_us: int,
     config: FusionConfig,
     cnn_results: tuple[CnnResult, ...] | list[CnnResult] = (),
+    data_t_us: int | None = None,
 ) -> tuple[FusionState, FusedOutput]:
     """One epoch of Algorithm 2 (see the module notes for the exact order).
 
@@ -235,6 +244,11 @@ def fusion_step(
         t_us: the step's time (the SNN output's availability), µs.
         config: the settings.
         cnn_results: CNN results that became available since the previous step, oldest first.
+        data_t_us: when the SNN output's data ends (its epoch end), µs: the time an anchor
+            that follows the SNN output carries (``anchor_t_us``); ``None``: ``t_us``.
+
+    Raises:
+        ValueError: when a found SNN position is not finite.
 
     Returns:
         ``(new_state, output)``.
@@ -247,6 +261,8 @@ def fusion_step(
         state = replace(state, anchor=None, anchor_area_px2=0.0)
         anchor = None
     snn = (float(snn_position[0]), float(snn_position[1])) if snn_found else None
+    if snn is not None and not (math.isfinite(snn[0]) and math.isfinite(snn[1])):
+        raise ValueError(f"the SNN found the target at a non-finite position {snn_position!r}")
 
     suspicion = state.suspicion
     if anchor is None or config.suspicion_with_anchor:
@@ -270,7 +286,7 @@ def fusion_step(
                               SOURCE_SNN if config.consistent_output == "snn" else SOURCE_ANCHOR,
                               suspicion, request, True)
             if config.anchor_follows_snn:
-                anchor, anchor_t = snn, int(t_us)
+                anchor, anchor_t = snn, int(t_us if data_t_us is None else data_t_us)
         elif config.inconsistent_output == "anchor":
             out = FusedOutput(True, anchor, SOURCE_ANCHOR, suspicion, request, False)
         else:
@@ -308,10 +324,11 @@ class FusionTracker:
         self.state = FusionState()
 
     def step(self, snn_found: bool, snn_position: tuple[float, float], t_us: int,
-             cnn_results: tuple[CnnResult, ...] | list[CnnResult] = ()) -> FusedOutput:
+             cnn_results: tuple[CnnResult, ...] | list[CnnResult] = (),
+             data_t_us: int | None = None) -> FusedOutput:
         """Runs :func:`fusion_step` and keeps the new state; returns the output."""
         self.state, out = fusion_step(self.state, snn_found, snn_position, t_us, self.config,
-                                      cnn_results)
+                                      cnn_results, data_t_us)
         return out
 
 

@@ -281,6 +281,9 @@ class StreamingFilter:
             return
         if (xs.dtype.kind == "i" or ys.dtype.kind == "i") and (xs.min() < 0 or ys.min() < 0):
             raise ValueError("event coordinates must be non-negative")
+        if ps.dtype.kind != "b" and (ps.min() < 0 or ps.max() > 1):
+            raise ValueError(f"event polarities must be 0 (OFF) or 1 (ON); got values in "
+                             f"[{int(ps.min())}, {int(ps.max())}] (make_events reads -1 as OFF)")
         bad = kernels.check_coordinates(xs, ys, self.cfg.width, self.cfg.height)
         if bad >= 0:
             raise ValueError(f"event {bad} at (x={int(xs[bad])}, y={int(ys[bad])}) lies outside "
@@ -311,7 +314,10 @@ class StreamingFilter:
             ValueError: on a NaN velocity or a depth map of the wrong shape/dtype (the state is
                 kept, so the call can be repeated with valid inputs).
         """
-        key = (v_h, v_v)
+        try:
+            key = (float(v_h), float(v_v))
+        except (TypeError, ValueError):
+            raise ValueError(f"v_h and v_v must be numbers (px/s); got {v_h!r}, {v_v!r}") from None
         inh = self._inh_cache.get(key)
         if inh is None:
             inh = (velocity_inhibition(v_h, self.cfg), velocity_inhibition(v_v, self.cfg))

@@ -100,3 +100,29 @@ def test_count_frame_buffer_equals_fresh_frames(rng):
     with pytest.raises(ValueError, match="outside the sensor"):
         buf.update(bad)
     assert not buf.frame.any()
+
+
+def test_epochs_refuse_unsorted_events_and_bad_epochs():
+    ev = make_events([0, 500, 200], [1, 2, 3], [1, 1, 1])
+    with pytest.raises(ValueError, match="t decreases at event 2"):
+        list(iter_epochs(ev, 100))
+    sorted_ev = make_events([0, 200, 500], [1, 2, 3], [1, 1, 1])
+    for bad in (float("inf"), None, 0, 2.5):
+        with pytest.raises(ValueError, match="epoch_us"):
+            list(iter_epochs(sorted_ev, bad))
+
+
+def test_count_frame_refuses_negative_coordinates_of_signed_arrays():
+    ev = np.zeros(2, dtype=[("t", "<i8"), ("x", "<i2"), ("y", "<i2"), ("p", "i1")])
+    ev["x"] = [3, -1]
+    with pytest.raises(ValueError, match=r"event 1 at \(x=-1"):
+        count_frame(ev, (8, 8))
+
+
+def test_count_frame_buffer_copies_the_events_it_must_uncount():
+    buf = CountFrameBuffer((8, 8))
+    ev = make_events([0, 1], [1, 2], [1, 1])
+    buf.update(ev)
+    ev["x"] = [5, 6]  # the caller reuses its array
+    frame = buf.update(ev).copy()
+    assert frame.sum() == 2 and frame[1, 5] == 1 and frame[1, 6] == 1 and frame[1, 1] == 0

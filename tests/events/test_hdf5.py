@@ -1248,3 +1248,20 @@ def test_streaming_read_keeps_memory_bounded(tmp_path):
     assert result["n"] == n_total
     assert result["epochs"] == result["span"] // 3780 + 1
     assert 0 <= result["growth"] < 0.25 * decompressed, (result["growth"], decompressed)
+
+
+def test_writer_copies_appended_events(tmp_path, rng):
+    buf = random_events(rng, 50, 10_000)
+    first = buf.copy()
+    with Hdf5RecordingWriter(tmp_path / "r.h5", (W, H)) as w:
+        w.append_events(buf)
+        buf["t"] += 20_000  # the caller reuses its buffer for the next block
+        w.append_events(buf)
+    with read_hdf5(tmp_path / "r.h5") as back:
+        np.testing.assert_array_equal(back.events.read_all(), np.concatenate([first, buf]))
+
+
+def test_writer_refuses_another_format_s_name(tmp_path):
+    with pytest.raises(ValueError, match=r"a \.npz name for an HDF5 file"):
+        Hdf5RecordingWriter(tmp_path / "r.npz", (W, H))
+    assert not (tmp_path / "r.npz").exists()

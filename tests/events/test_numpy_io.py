@@ -425,3 +425,11 @@ def test_provenance_is_json_in_the_archive(tmp_path):
     with np.load(path, allow_pickle=False) as z:
         assert json.loads(str(z["provenance_json"])) == {"a": "ü", "n": "1"}
         assert z["sensor_size"].tolist() == [2, 2]
+
+
+def test_npz_keeps_the_labelled_span(tmp_path):
+    gt = GroundTruth(np.array([0, 1000]), np.zeros((2, 2)), np.ones((2, 4)),
+                     np.array([True, True]), labelled_until_us=5000)
+    rec = Recording(make_events([0, 10], [1, 2], [1, 2]), (8, 8), ground_truth=gt)
+    write_numpy(rec, tmp_path / "a.npz")
+    assert read_numpy(tmp_path / "a.npz").ground_truth.labelled_until_us == 5000

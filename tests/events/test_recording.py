@@ -95,3 +95,12 @@ def test_ground_truth_labelled_span():
     assert gt.is_labelled(199) and not gt.is_labelled(200)
     assert gt.is_labelled(np.array([0, 250])).tolist() == [True, False]
     assert GroundTruth.from_boxes([0], np.ones((1, 4)), [True]).is_labelled(10**9)
+
+
+def test_recording_refuses_intrinsics_of_another_sensor_and_imu_needs_whole_us():
+    ev = make_events([0, 10], [1, 2], [1, 2])
+    with pytest.raises(ValueError, match="intrinsics are for a 640×480 sensor"):
+        Recording(ev, (32, 24), intrinsics=CameraIntrinsics.from_fov(640, 480, 70.0))
+    with pytest.raises(ValueError, match="whole µs"):
+        ImuData(np.array([0.0, 0.5]), np.zeros((2, 3)))
+    assert ImuData(np.array([0.0, 2.0]), np.zeros((2, 3))).t_us.tolist() == [0, 2]

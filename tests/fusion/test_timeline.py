@@ -134,3 +134,36 @@ def test_timeline_rejects_bad_input():
         run_timeline([1000, 2000], [True], [[0, 0], [1, 1]], [0], lambda i: HIT, 100)
     with pytest.raises(ValueError, match="non-decreasing"):
         FrameTimes((5, 1))
+
+
+@pytest.mark.parametrize("consistent_output, expected_ms", [
+    ("snn", [3000, 4000, 5000]),     # the SNN output, then the anchor it moved (data of 1000 µs)
+    ("anchor", [4000, 4000, 5000]),  # the CNN's anchor (frame 0), then the moved one (1000 µs)
+])
+def test_fused_latency_counts_from_the_data_an_anchor_output_shows(consistent_output,
+                                                                   expected_ms):
+    fusion = FusionConfig(consistent_output=consistent_output, anchor_follows_snn=True)
+    tl = FusionTimeline(FrameTimes((0,)), lambda i: HIT, cnn_latency_us=100,
+                        snn_latency_us=3000, fusion=fusion,
+                        schedule=CnnSchedule(mode="fixed", period_us=10 ** 6,
+                                             trigger_on_suspicion=False), start_us=0)
+    tl.step(1000, True, (101.0, 100.0))  # consistent with the CNN's (100, 100): moves the anchor
+    tl.step(2000, True, (300.0, 300.0))  # inconsistent: the anchor is shown
+    tl.step(3000, True, (300.0, 300.0))
+    fused = tl.streams["fused"]
+    assert fused.source == [SOURCE_SNN if consistent_output == "snn" else SOURCE_ANCHOR,
+                            SOURCE_ANCHOR, SOURCE_ANCHOR]
+    assert fused.latency_us == expected_ms
+
+
+def test_timeline_rejects_non_finite_inputs():
+    with pytest.raises(ValueError, match="non-finite box"):
+        FusionTimeline(FrameTimes((0,)), lambda i: Detection(True, (np.nan, 0, 10, 10)),
+                       cnn_latency_us=100, start_us=0).step(1000, False, (0.0, 0.0))
+    with pytest.raises(ValueError, match="period_us must be a finite number of µs ≥ 1"):
+        CnnSchedule(mode="fixed", period_us=0.5)
+    with pytest.raises(ValueError, match="period_us"):
+        CnnSchedule(mode="fixed", period_us=float("inf"))
+    ends, found, pos = _epochs(3)
+    with pytest.raises(ValueError, match=r"positions must be \(N, 2\)"):
+        run_timeline(ends, found, pos.T, [0], lambda i: HIT, cnn_latency_us=100)

@@ -170,3 +170,14 @@ def test_step_is_pure_and_tracker_pickles():
 def test_config_rejects_bad_settings(kwargs, match):
     with pytest.raises(ValueError, match=match):
         FusionConfig(**kwargs)
+
+
+def test_config_and_step_refuse_non_numbers():
+    for kwargs in ({"suspicion_threshold": math.nan}, {"suspicion_threshold": math.inf},
+                   {"snn_radius_px": "5"}, {"suspicion_max": math.inf},
+                   {"anchor_max_age_us": "10"}):
+        with pytest.raises(ValueError, match=next(iter(kwargs))):
+            FusionConfig(**kwargs)
+    with pytest.raises(ValueError, match="non-finite position"):
+        FusionTracker().step(True, (math.nan, 3.0), 0)
+    assert not FusionTracker().step(False, (math.nan, math.nan), 0).found  # not found: ignored

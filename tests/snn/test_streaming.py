@@ -347,3 +347,13 @@ def test_warm_up_leaves_outputs_unchanged():
     out = filt.process_epoch(ev, 300.0, 0.0)
     ref = algorithm1(counts_from_events(ev, cfg), 300.0, 0.0, None, cfg)
     assert np.array_equal(out.s3, ref.s3) and np.array_equal(out.position, ref.position)
+
+
+def test_push_and_end_epoch_refuse_bad_polarity_and_velocity():
+    f = StreamingFilter(FilterConfig(width=16, height=12))
+    ev = make_events([0, 1], [1, 2], [1, 1])
+    ev["p"] = [1, 2]
+    with pytest.raises(ValueError, match="polarities must be 0"):
+        f.push(ev)
+    with pytest.raises(ValueError, match="v_h and v_v must be numbers"):
+        f.end_epoch(np.array([1.0, 2.0]), 0.0)
