@@ -16,6 +16,7 @@ measured on this host, the SNN's is the measured median per-epoch processing tim
 from __future__ import annotations
 
 import math
+import numbers
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -140,6 +141,14 @@ class TrackResult:
                 "fused": self.fused_timeline.streams["fused"]}
 
 
+def _real(v) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+
+def _whole_at_least(v, low: int) -> bool:
+    return _real(v) and math.isfinite(v) and float(v) == int(v) and v >= low
+
+
 def track_recording(
     recording: Recording,
     filter_config: FilterConfig,
@@ -172,18 +181,15 @@ def track_recording(
         The :class:`TrackResult`.
     """
     # every input checked before the filter and the CNN run
-    if isinstance(cnn_latency_us, bool) or not (
-            isinstance(cnn_latency_us, int | np.integer | float) and math.isfinite(cnn_latency_us)
-            and cnn_latency_us >= 1 and int(cnn_latency_us) == cnn_latency_us):
+    if not _whole_at_least(cnn_latency_us, 1):
         raise ValueError(f"cnn_latency_us must be a whole number of µs ≥ 1; got "
                          f"{cnn_latency_us!r}")
-    if snn_latency_us is not None and not (int(snn_latency_us) == snn_latency_us
-                                           and snn_latency_us >= 0):
+    if snn_latency_us is not None and not _whole_at_least(snn_latency_us, 0):
         raise ValueError(f"snn_latency_us must be a whole number of µs ≥ 0 or None; got "
                          f"{snn_latency_us!r}")
-    if not (isinstance(radius_px, int | float) and math.isfinite(radius_px) and radius_px > 0):
+    if not (_real(radius_px) and math.isfinite(radius_px) and radius_px > 0):
         raise ValueError(f"radius_px must be a finite number > 0; got {radius_px!r}")
-    if max_epochs is not None and not (int(max_epochs) == max_epochs and max_epochs >= 1):
+    if max_epochs is not None and not _whole_at_least(max_epochs, 1):
         raise ValueError(f"max_epochs must be ≥ 1 or None; got {max_epochs!r}")
     if recording.frames is None:
         raise ValueError("the recording has no RGB frames for the CNN")
