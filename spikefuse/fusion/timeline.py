@@ -35,11 +35,10 @@ import numpy as np
 
 from spikefuse.events.types import DEFAULT_EPOCH_US
 from spikefuse.fusion.tracker import (
-    SOURCE_ANCHOR,
     CnnResult,
     FusionConfig,
     FusionTracker,
-    apply_cnn_result,
+    is_real_number,
 )
 from spikefuse.metrics import as_positions
 
@@ -79,10 +78,9 @@ class CnnSchedule:
             v = getattr(self, name)
             if v is None and name == "on_demand_fallback_us":
                 continue
-            if isinstance(v, bool) or not isinstance(v, int | float) or not (
-                    math.isfinite(v) and v >= 1):
+            if not (is_real_number(v) and math.isfinite(v) and v >= 1):
                 raise ValueError(f"{name} must be a finite number of µs ≥ 1; got {v!r}")
-        if not (isinstance(self.area_threshold_px2, int | float)
+        if not (is_real_number(self.area_threshold_px2)
                 and math.isfinite(self.area_threshold_px2) and self.area_threshold_px2 >= 0):
             raise ValueError(f"area_threshold_px2 must be ≥ 0; got {self.area_threshold_px2!r}")
 
@@ -347,17 +345,13 @@ class FusionTimeline:
         snn.position.append(snn_pos)
         snn.found.append(bool(snn_found))
         snn.latency_us.append(a - e)
-        shown = self.tracker.state  # the anchor an anchor output shows: after the new CNN
-        for r in results:           # results, before the SNN output moves it
-            shown = apply_cnn_result(shown, r, self.tracker.config)
         out = self.tracker.step(bool(snn_found), snn_pos, a, results, data_t_us=e)
         f_t = a + self.fusion_latency_us
         fused = self.streams["fused"]
         fused.t_us.append(f_t)
         fused.position.append(out.position)
         fused.found.append(out.found)
-        data_t = shown.anchor_t_us if out.source == SOURCE_ANCHOR else e
-        fused.latency_us.append(f_t - min(data_t, e))
+        fused.latency_us.append(f_t - min(out.data_t_us, e))
         fused.source.append(out.source)
         fused.suspicion.append(out.suspicion)
         if out.request_cnn and (self.schedule.trigger_on_suspicion

@@ -16,7 +16,6 @@ measured on this host, the SNN's is the measured median per-epoch processing tim
 from __future__ import annotations
 
 import math
-import numbers
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -26,7 +25,7 @@ import numpy as np
 
 from spikefuse.events.recording import Recording
 from spikefuse.fusion.timeline import CnnSchedule, Detection, FusionTimeline, run_timeline
-from spikefuse.fusion.tracker import FusionConfig
+from spikefuse.fusion.tracker import FusionConfig, is_real_number, is_whole_number
 from spikefuse.metrics import StreamReport, report_stream
 from spikefuse.snn.config import FilterConfig
 from spikefuse.snn.streaming import StreamingFilter
@@ -141,12 +140,8 @@ class TrackResult:
                 "fused": self.fused_timeline.streams["fused"]}
 
 
-def _real(v) -> bool:
-    return isinstance(v, numbers.Real) and not isinstance(v, bool)
-
-
 def _whole_at_least(v, low: int) -> bool:
-    return _real(v) and math.isfinite(v) and float(v) == int(v) and v >= low
+    return is_whole_number(v) and v >= low
 
 
 def track_recording(
@@ -187,7 +182,7 @@ def track_recording(
     if snn_latency_us is not None and not _whole_at_least(snn_latency_us, 0):
         raise ValueError(f"snn_latency_us must be a whole number of µs ≥ 0 or None; got "
                          f"{snn_latency_us!r}")
-    if not (_real(radius_px) and math.isfinite(radius_px) and radius_px > 0):
+    if not (is_real_number(radius_px) and math.isfinite(radius_px) and radius_px > 0):
         raise ValueError(f"radius_px must be a finite number > 0; got {radius_px!r}")
     if max_epochs is not None and not _whole_at_least(max_epochs, 1):
         raise ValueError(f"max_epochs must be ≥ 1 or None; got {max_epochs!r}")

@@ -110,13 +110,14 @@ class FusionConfig:
     def __post_init__(self) -> None:
         for name in ("snn_radius_px", "anchor_radius_px"):
             v = getattr(self, name)
-            if not (_is_real(v) and math.isfinite(v) and v > 0):
+            if not (is_real_number(v) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0 px; got {v!r}")
-        if not (_is_whole(self.suspicion_threshold) and self.suspicion_threshold >= 0):
+        if not (is_whole_number(self.suspicion_threshold) and self.suspicion_threshold >= 0):
             raise ValueError(f"suspicion_threshold must be an integer ≥ 0; got "
                              f"{self.suspicion_threshold!r}")
         if self.suspicion_max is not None and not (
-                _is_whole(self.suspicion_max) and self.suspicion_max > self.suspicion_threshold):
+                is_whole_number(self.suspicion_max)
+                and self.suspicion_max > self.suspicion_threshold):
             raise ValueError(f"suspicion_max must be an integer > suspicion_threshold "
                              f"({self.suspicion_threshold}) or None; got {self.suspicion_max!r}")
         if self.consistent_output not in ("snn", "anchor"):
@@ -126,17 +127,19 @@ class FusionConfig:
             raise ValueError(f"inconsistent_output must be 'anchor' or 'none'; got "
                              f"{self.inconsistent_output!r}")
         if self.anchor_max_age_us is not None and not (
-                _is_real(self.anchor_max_age_us) and self.anchor_max_age_us > 0):
+                is_real_number(self.anchor_max_age_us) and self.anchor_max_age_us > 0):
             raise ValueError(f"anchor_max_age_us must be > 0 or None; got "
                              f"{self.anchor_max_age_us!r}")
 
 
-def _is_real(v) -> bool:
+def is_real_number(v) -> bool:
+    """A real number (Python or numpy), not a bool."""
     return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
 
 
-def _is_whole(v) -> bool:
-    return _is_real(v) and math.isfinite(v) and float(v) == int(v)
+def is_whole_number(v) -> bool:
+    """A finite real number with no fractional part."""
+    return is_real_number(v) and math.isfinite(v) and float(v) == int(v)
 
 
 class CnnResult(NamedTuple):
@@ -197,6 +200,9 @@ class FusedOutput(NamedTuple):
         suspicion: the suspicion after the step.
         request_cnn: the on-demand trigger (see the module notes).
         snn_consistent: the SNN output agreed with the anchor (False without an anchor).
+        data_t_us: when the data the output shows was taken, µs: the anchor's time for an
+            anchor output (before this step's SNN output moves it), else the SNN output's
+            (``fusion_step``'s ``data_t_us``).
     """
 
     found: bool
@@ -205,6 +211,7 @@ class FusedOutput(NamedTuple):
     suspicion: int
     request_cnn: bool
     snn_consistent: bool
+    data_t_us: int = 0
 
 
 def within(a: tuple[float, float], b: tuple[float, float], radius_px: float) -> bool:
@@ -277,24 +284,26 @@ def fusion_step(
     request = anchor is None and state.suspicion <= threshold < suspicion
 
     consistent = False
-    anchor_t = state.anchor_t_us
+    anchor_t = shown_t = state.anchor_t_us
+    snn_t = int(t_us if data_t_us is None else data_t_us)
     nan = (float("nan"), float("nan"))
     if anchor is not None:
         consistent = snn is not None and within(snn, anchor, config.anchor_radius_px)
         if consistent:
-            out = FusedOutput(True, snn if config.consistent_output == "snn" else anchor,
-                              SOURCE_SNN if config.consistent_output == "snn" else SOURCE_ANCHOR,
-                              suspicion, request, True)
+            shows_snn = config.consistent_output == "snn"
+            out = FusedOutput(True, snn if shows_snn else anchor,
+                              SOURCE_SNN if shows_snn else SOURCE_ANCHOR,
+                              suspicion, request, True, snn_t if shows_snn else shown_t)
             if config.anchor_follows_snn:
-                anchor, anchor_t = snn, int(t_us if data_t_us is None else data_t_us)
+                anchor, anchor_t = snn, snn_t
         elif config.inconsistent_output == "anchor":
-            out = FusedOutput(True, anchor, SOURCE_ANCHOR, suspicion, request, False)
+            out = FusedOutput(True, anchor, SOURCE_ANCHOR, suspicion, request, False, shown_t)
         else:
-            out = FusedOutput(False, nan, SOURCE_NONE, suspicion, request, False)
+            out = FusedOutput(False, nan, SOURCE_NONE, suspicion, request, False, snn_t)
     elif snn is not None and suspicion > threshold:
-        out = FusedOutput(True, snn, SOURCE_SNN, suspicion, request, False)
+        out = FusedOutput(True, snn, SOURCE_SNN, suspicion, request, False, snn_t)
     else:
-        out = FusedOutput(False, nan, SOURCE_NONE, suspicion, request, False)
+        out = FusedOutput(False, nan, SOURCE_NONE, suspicion, request, False, snn_t)
     new_state = FusionState(suspicion=suspicion, anchor=anchor, anchor_t_us=anchor_t,
                             anchor_area_px2=state.anchor_area_px2, prev_snn=snn)
     return new_state, out
