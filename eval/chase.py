@@ -107,7 +107,8 @@ def _one(job: dict) -> tuple[dict, dict]:
                                  miss_resets_suspicion=job["miss_resets_suspicion"],
                                  **job["fusion"])
     res, _, rec = run_chase(sim, ChaseConfig(mode=job["mode"], cnn_latency_ms=job["latency_ms"],
-                                             seed=job["seed"], fusion=fusion),
+                                             seed=job["seed"], fusion=fusion,
+                                             follow_rotation=job["follow_rotation"]),
                             detect, oracle=oracle, filter_config=fcfg)
     row = chase_row(res, world=job["world"], trajectory=job["trajectory"], seed=job["seed"])
     row["wall_s"] = time.perf_counter() - t0
@@ -222,6 +223,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="other FusionConfig settings over the chase's (40 px radii), e.g. "
                         "anchor_follows_snn=false consistent_output=anchor (the paper's "
                         "pseudo-code); values are JSON (true, false, null, numbers) or text")
+    p.add_argument("--follow-rotation", action="store_true",
+                   help="the fusion moves the CNN's positions with the predator's rotation "
+                        "since their frame, from the gyro (ChaseConfig.follow_rotation); the "
+                        "CNN-only chases are unchanged")
     p.add_argument("--jobs", type=int, default=1, help="parallel processes (1)")
     args = p.parse_args(argv)
     fusion_overrides = parse_fusion_overrides(args.fusion)
@@ -237,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
                 "verifier": args.verifier,
                 "oracle": args.oracle, "cnn_latency_ms": args.cnn_latency_ms,
                 "hist_bin": args.hist_bin, "miss_resets_suspicion": args.miss_resets_suspicion,
-                "fusion": fusion_overrides}
+                "fusion": fusion_overrides, "follow_rotation": args.follow_rotation}
     settings_path = out / "settings.json"
     measured = None
     if settings_path.exists():  # a resumed protocol: the same settings, the same latency
@@ -245,6 +250,7 @@ def main(argv: list[str] | None = None) -> int:
         measured = old.pop("measured_latency_ms", None)
         old.setdefault("miss_resets_suspicion", False)  # folders written before the options
         old.setdefault("fusion", {})
+        old.setdefault("follow_rotation", False)
         diff = sorted(k for k in settings if old.get(k) != settings[k])
         if diff:
             raise ValueError(f"{out} holds chases run with other settings ({', '.join(diff)}: "
@@ -288,7 +294,8 @@ def main(argv: list[str] | None = None) -> int:
                                  "latency_ms": latency_ms,
                                  "hist_bin": args.hist_bin,
                                  "miss_resets_suspicion": args.miss_resets_suspicion,
-                                 "fusion": fusion_overrides})
+                                 "fusion": fusion_overrides,
+                                 "follow_rotation": args.follow_rotation})
     print(f"{len(jobs)} chases to run ({len(done)} already in {csv_path})")
     fields = [*ROW_COLUMNS, "wall_s"]
     plots: dict[tuple, dict] = {}

@@ -68,6 +68,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--miss-resets-suspicion", action="store_true",
                         help="a CNN run that finds no drone sets the suspicion to 0 "
                              "(FusionConfig.miss_resets_suspicion; the real-video setting)")
+    parser.add_argument("--follow-rotation", action="store_true",
+                        help="the fused system moves the CNN's positions with the camera's "
+                             "rotation since their frame, from the recording's gyro (a moving "
+                             "camera; needs a gyro and intrinsics or --hfov)")
     parser.add_argument("--radius-px", type=finite_float, default=50.0, help="accuracy radius (50)")
     parser.add_argument("--event-mode", choices=("dvs", "diff"), default=None,
                         help="video input: DVS emulation or frame differencing (default dvs)")
@@ -210,6 +214,10 @@ def run(args: argparse.Namespace) -> int:
         note = apply_hfov(args, rec)
         if note is not None:
             print(f"note: {note}")
+        if args.follow_rotation and (rec.imu is None or rec.intrinsics is None):
+            raise ValueError(f"{src}: --follow-rotation needs a gyro and camera intrinsics; it "
+                             "has " + ("no gyro" if rec.imu is None else
+                                       "no intrinsics (pass --hfov DEG)"))
         sched_kwargs = {"mode": args.schedule}
         if args.cnn_period_ms is not None:
             sched_kwargs["period_us"] = int(round(args.cnn_period_ms * 1000))
@@ -221,7 +229,8 @@ def run(args: argparse.Namespace) -> int:
             latency_ms, how = float(args.cnn_latency_ms), "given"
         snn_lat = None if args.snn_latency_ms is None else int(round(args.snn_latency_ms * 1e3))
         result = track_recording(rec, cfg, detector, int(round(latency_ms * 1000)), fusion,
-                                 schedule, snn_lat, args.radius_px)
+                                 schedule, snn_lat, args.radius_px,
+                                 follow_rotation=args.follow_rotation)
         with staged_outputs(out_path, video_path) as (tmp_csv, tmp_video):
             with tmp_csv.open("w", newline="") as fh:
                 table = csv.writer(fh)

@@ -28,12 +28,13 @@ from __future__ import annotations
 import math
 from bisect import bisect_right
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal, NamedTuple, Protocol
 
 import numpy as np
 
 from spikefuse.events.types import DEFAULT_EPOCH_US
+from spikefuse.fusion.ego import RotationHistory, rotate_pixel
 from spikefuse.fusion.tracker import (
     CnnResult,
     FusionConfig,
@@ -227,6 +228,13 @@ class FusionTimeline:
         snn_latency_us: processing latency of an SNN epoch after its end, µs.
         fusion_latency_us: latency of a fusion step, µs.
         start_us: the clock's start (the first inference may start here when a frame exists).
+        intrinsics: the camera's pinhole intrinsics (anything with ``fx, fy, cx, cy``, px) to
+            move the fusion's positions with the camera's rotation: :meth:`step` then takes the
+            gyro's angular velocity, a CNN result enters the fusion moved from its frame's
+            capture to the epoch's end, and the held anchor and previous SNN position are moved
+            from one epoch end to the next (:mod:`spikefuse.fusion.ego`; a frame time between
+            two epoch ends takes the earlier one's rotation). The CNN stream keeps the raw
+            results. ``None``: positions are not moved (a static camera).
 
     Raises:
         ValueError: for a negative latency.
@@ -242,6 +250,7 @@ class FusionTimeline:
         snn_latency_us: int = 0,
         fusion_latency_us: int = 0,
         start_us: int = 0,
+        intrinsics: Any = None,
     ) -> None:
         for name, v in (("cnn_latency_us", cnn_latency_us), ("snn_latency_us", snn_latency_us),
                         ("fusion_latency_us", fusion_latency_us)):
@@ -266,6 +275,42 @@ class FusionTimeline:
         self._request_at: int | None = None
         self._start_us = int(start_us)
         self._last_epoch_end: int | None = None
+        self._camera = None
+        self._rotation: RotationHistory | None = None
+        if intrinsics is not None:
+            self._camera = tuple(float(getattr(intrinsics, k)) for k in ("fx", "fy", "cx", "cy"))
+            if not all(math.isfinite(v) for v in self._camera) or min(self._camera[:2]) <= 0:
+                raise ValueError(f"intrinsics need finite fx, fy > 0, cx, cy; got "
+                                 f"{self._camera!r}")
+            self._rotation = RotationHistory(int(start_us))
+
+    def _rotated(self, point: tuple[float, float], t0_us: int,
+                 t1_us: int) -> tuple[float, float] | None:
+        return rotate_pixel(point, self._rotation.between(t0_us, t1_us), *self._camera)
+
+    def _follow_rotation(self, e: int, omega_cam_rad_s: Any,
+                         results: tuple[CnnResult, ...]) -> tuple[CnnResult, ...]:
+        """Integrates the gyro up to the epoch end ``e``; moves the fusion's held positions
+        from the previous epoch end and the new CNN results from their frames to ``e``."""
+        prev = self._rotation.t_us[-1]
+        self._rotation.add(e, omega_cam_rad_s)
+        st = self.tracker.state
+        anchor = st.anchor if st.anchor is None else self._rotated(st.anchor, prev, e)
+        prev_snn = st.prev_snn if st.prev_snn is None else self._rotated(st.prev_snn, prev, e)
+        self.tracker.state = replace(st, anchor=anchor, prev_snn=prev_snn,
+                                     anchor_area_px2=0.0 if anchor is None else st.anchor_area_px2)
+        moved = []
+        for r in results:
+            p = self._rotated(r.position, r.frame_t_us, e) if r.found else r.position
+            if p is None:
+                r = r._replace(found=False, box=None)
+            elif r.found:
+                dx, dy = p[0] - r.position[0], p[1] - r.position[1]
+                box = None if r.box is None else (r.box[0] + dx, r.box[1] + dy,
+                                                  r.box[2] + dx, r.box[3] + dy)
+                r = r._replace(position=p, box=box)
+            moved.append(r)
+        return tuple(moved)
 
     def _next_start(self) -> int | None:
         """When the next inference would start (ignoring frame availability)."""
@@ -311,23 +356,34 @@ class FusionTimeline:
             started += 1
 
     def step(self, epoch_end_us: int, snn_found: bool,
-             snn_position: tuple[float, float]) -> TimelineStep:
+             snn_position: tuple[float, float],
+             omega_cam_rad_s: Any = None) -> TimelineStep:
         """One SNN epoch: advance the engine to the output's availability, fuse, record.
 
         Args:
             epoch_end_us: the epoch's end, µs (strictly increasing across calls).
             snn_found: the SNN found activity.
             snn_position: the SNN position ``(x, y)`` px.
+            omega_cam_rad_s: with ``intrinsics``: the gyro's angular velocity over the epoch
+                (since the previous epoch end), rad/s, camera frame ``(3,)``; else ignored.
 
         Returns:
-            The :class:`TimelineStep`.
+            The :class:`TimelineStep` (its ``cnn_results`` as the fusion received them: moved
+            with the rotation when ``intrinsics`` are given).
 
         Raises:
-            ValueError: when epochs are not in increasing time order.
+            ValueError: when epochs are not in increasing time order, or the timeline follows
+                the rotation and ``omega_cam_rad_s`` is missing or not finite.
         """
         e = int(epoch_end_us)
         if self._last_epoch_end is not None and e <= self._last_epoch_end:
             raise ValueError(f"epoch ends must increase; got {e} after {self._last_epoch_end}")
+        if self._rotation is not None:
+            w = None if omega_cam_rad_s is None else np.asarray(omega_cam_rad_s, dtype=float)
+            if w is None or w.shape != (3,) or not np.all(np.isfinite(w)):
+                raise ValueError("this timeline follows the camera's rotation (intrinsics "
+                                 "given): step() needs omega_cam_rad_s, the gyro's angular "
+                                 f"velocity as three finite rad/s; got {omega_cam_rad_s!r}")
         self._last_epoch_end = e
         a = e + self.snn_latency_us
         started = self._advance(a)
@@ -339,6 +395,8 @@ class FusionTimeline:
             cnn.position.append(r.position)
             cnn.found.append(r.found)
             cnn.latency_us.append(r.available_t_us - r.frame_t_us)
+        if self._rotation is not None:
+            results = self._follow_rotation(e, omega_cam_rad_s, results)
         snn_pos = (float(snn_position[0]), float(snn_position[1]))
         snn = self.streams["snn"]
         snn.t_us.append(a)
@@ -384,6 +442,8 @@ def run_timeline(
     snn_latency_us: int = 0,
     fusion_latency_us: int = 0,
     start_us: int | None = None,
+    omega_cam_rad_s: Sequence[Sequence[float]] | np.ndarray | None = None,
+    intrinsics: Any = None,
 ) -> FusionTimeline:
     """Runs the timeline over precomputed SNN outputs (offline).
 
@@ -400,12 +460,15 @@ def run_timeline(
         fusion_latency_us: fusion step latency, µs.
         start_us: the clock's start; default: the first epoch's start (its end minus the
             first epoch interval, or the first frame time when there is one epoch).
+        omega_cam_rad_s: with ``intrinsics``: the gyro's angular velocity per epoch, rad/s,
+            camera frame, shape ``(N, 3)`` (see :class:`FusionTimeline`).
+        intrinsics: the camera's intrinsics to follow its rotation, or ``None``.
 
     Returns:
         The finished :class:`FusionTimeline` (``streams``, ``cnn_runs``).
 
     Raises:
-        ValueError: on mismatched lengths.
+        ValueError: on mismatched lengths, or ``intrinsics`` without ``omega_cam_rad_s``.
     """
     ends = np.asarray(epoch_end_us, dtype=np.int64)
     found = np.asarray(snn_found, dtype=bool)
@@ -413,6 +476,15 @@ def run_timeline(
     if not (ends.ndim == 1 and found.shape == ends.shape and pos.shape[0] == ends.size):
         raise ValueError(f"epoch_end_us {ends.shape}, snn_found {found.shape} and snn_position "
                          f"{pos.shape} must describe the same N epochs")
+    omega = None
+    if intrinsics is not None:
+        if omega_cam_rad_s is None:
+            raise ValueError("following the camera's rotation (intrinsics given) needs "
+                             "omega_cam_rad_s, the gyro per epoch")
+        omega = np.asarray(omega_cam_rad_s, dtype=np.float64)
+        if omega.shape != (ends.size, 3) or not np.all(np.isfinite(omega)):
+            raise ValueError(f"omega_cam_rad_s must be finite rad/s of shape ({ends.size}, 3); "
+                             f"got {omega.shape}")
     frames = FrameTimes(tuple(int(t) for t in np.asarray(frame_t_us, dtype=np.int64)))
     if start_us is None:
         if ends.size > 1:
@@ -420,9 +492,10 @@ def run_timeline(
         else:
             start_us = frames.t_us[0] if frames.t_us else 0
     tl = FusionTimeline(frames, detect, cnn_latency_us, fusion, schedule, snn_latency_us,
-                        fusion_latency_us, start_us)
+                        fusion_latency_us, start_us, intrinsics)
     for k in range(ends.size):
-        tl.step(int(ends[k]), bool(found[k]), (float(pos[k, 0]), float(pos[k, 1])))
+        tl.step(int(ends[k]), bool(found[k]), (float(pos[k, 0]), float(pos[k, 1])),
+                None if omega is None else omega[k])
     if ends.size:
         tl.finish(int(ends[-1]) + snn_latency_us)
     return tl

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from spikefuse.events.imu import ImuToCamera
 from spikefuse.events.recording import Recording
 from spikefuse.fusion.timeline import CnnSchedule, Detection, FusionTimeline, run_timeline
 from spikefuse.fusion.tracker import FusionConfig, is_real_number, is_whole_number
@@ -155,6 +156,8 @@ def track_recording(
     radius_px: float = 50.0,
     max_epochs: int | None = None,
     detect_by_index: bool = False,
+    follow_rotation: bool = False,
+    imu_to_camera: ImuToCamera | None = None,
 ) -> TrackResult:
     """Runs and scores the three pipelines on one recording (module notes).
 
@@ -171,6 +174,11 @@ def track_recording(
         detect_by_index: ``detect`` takes a frame index of ``recording.frames`` instead of
             the frame (e.g. a caller's own cache of detections); it is called at most once
             per frame either way.
+        follow_rotation: the fused system moves the CNN's positions with the camera's rotation
+            since their frame (:class:`~spikefuse.fusion.FusionTimeline`'s ``intrinsics``),
+            from the recording's gyro held at each epoch's start; needs ``recording.imu`` and
+            ``recording.intrinsics``. The CNN-only stream is unchanged.
+        imu_to_camera: the IMU's axes in the camera frame (default: aligned).
 
     Returns:
         The :class:`TrackResult`.
@@ -188,6 +196,10 @@ def track_recording(
         raise ValueError(f"max_epochs must be ≥ 1 or None; got {max_epochs!r}")
     if recording.frames is None:
         raise ValueError("the recording has no RGB frames for the CNN")
+    if follow_rotation and (recording.imu is None or recording.intrinsics is None):
+        raise ValueError("following the camera's rotation needs the recording's gyro and "
+                         "intrinsics; it has " + ("no gyro" if recording.imu is None else
+                                                  "no intrinsics (give a field of view)"))
     snn = run_filter(recording, filter_config, max_epochs)
     if snn.epoch_end_us.size == 0:
         raise ValueError("the recording holds no epoch of events")
@@ -205,8 +217,16 @@ def track_recording(
     frames = np.asarray(recording.frames.t_us, dtype=np.int64)
     start = int(snn.epoch_end_us[0]) - int(filter_config.epoch_us)
     common = dict(snn_latency_us=int(snn_latency_us), start_us=start)
+    rotation = {}
+    if follow_rotation:
+        imu = recording.imu
+        mapping = np.asarray((imu_to_camera or ImuToCamera()).rotation)
+        starts = snn.epoch_end_us - int(filter_config.epoch_us)
+        held = np.clip(np.searchsorted(imu.t_us, starts, side="right") - 1, 0, None)
+        rotation = {"omega_cam_rad_s": np.asarray(imu.gyro, dtype=np.float64)[held] @ mapping.T,
+                    "intrinsics": recording.intrinsics}
     fused_tl = run_timeline(snn.epoch_end_us, snn.found, snn.position, frames, cached,
-                            int(cnn_latency_us), fusion, schedule, **common)
+                            int(cnn_latency_us), fusion, schedule, **common, **rotation)
     cnn_tl = run_timeline(snn.epoch_end_us, snn.found, snn.position, frames, cached,
                           int(cnn_latency_us), fusion,
                           CnnSchedule(mode="max_rate", trigger_on_suspicion=False), **common)

@@ -67,6 +67,11 @@ class ChaseConfig:
         fusion: Algorithm 2's settings; default 40 px radii (below the 50 px accuracy radius:
             the simulated SNN is less accurate than that, see
             :class:`~spikefuse.fusion.FusionConfig`).
+        follow_rotation: the fusion moves the CNN's positions (and its held anchor) with the
+            predator's rotation since the frame was captured, from the gyro
+            (:class:`~spikefuse.fusion.FusionTimeline`'s ``intrinsics``); the CNN-only stream
+            stays as the detector gave it. Off by default: in the chase protocol it kept the
+            prey in view longer in the sparse forest and shorter in the dense one (README).
         seed: seed of the velocity noise.
     """
 
@@ -84,6 +89,7 @@ class ChaseConfig:
     schedule: CnnSchedule | None = None
     fusion: FusionConfig = field(
         default_factory=lambda: FusionConfig(snn_radius_px=40.0, anchor_radius_px=40.0))
+    follow_rotation: bool = False
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -223,15 +229,22 @@ class ChaseController:
         self.timeline = FusionTimeline(
             self.frames, frame_detect, int(round(config.cnn_latency_ms * 1000)),
             config.fusion, config.resolved_schedule(),
-            snn_latency_us=int(round(self.snn_latency_ms * 1000)))
+            snn_latency_us=int(round(self.snn_latency_ms * 1000)),
+            intrinsics=intrinsics if config.follow_rotation else None)
+        self.last_omega: np.ndarray | None = None
         self.rng = np.random.default_rng(config.seed)
         self.last_tick_us: int | None = None
         self.commands: list[tuple[int, VelocityCommand, bool]] = []  # (t, command, searching)
         self.predator_path: list[tuple[int, np.ndarray, float]] = []  # (t, position, yaw)
 
-    def _self_velocity(self, obs: Observation) -> tuple[float, float]:
-        w = obs.predator.angular_velocity_camera() if obs.gyro is None else \
+    @staticmethod
+    def _gyro(obs: Observation) -> np.ndarray:
+        """The gyro's reading (rad/s, camera frame): the true angular velocity without one."""
+        return obs.predator.angular_velocity_camera() if obs.gyro is None else \
             np.asarray(obs.gyro, dtype=np.float64)
+
+    def _self_velocity(self, obs: Observation) -> tuple[float, float]:
+        w = self._gyro(obs)
         v = np.array([self.fx * abs(float(w[1])), self.fy * abs(float(w[0]))])
         n = self.config.velocity_noise_percent
         if n > 0:
@@ -266,8 +279,11 @@ class ChaseController:
             v_h, v_v = self._self_velocity(obs)
             depth = None if obs.depth is None else np.asarray(obs.depth, dtype=np.float64)
             out = self.filter.end_epoch(v_h, v_v, depth)
+            omega = self._gyro(obs)
             self.timeline.step(t_us, bool(out.found),
-                               (float(out.position[0]), float(out.position[1])))
+                               (float(out.position[0]), float(out.position[1])),
+                               omega_cam_rad_s=0.5 * (omega + self.last_omega))
+        self.last_omega = self._gyro(obs)
         self.last_tick_us = t_us
         self.predator_path.append((t_us, np.array(obs.predator.position, dtype=float),
                                    float(obs.predator.yaw_rad)))

@@ -167,3 +167,65 @@ def test_timeline_rejects_non_finite_inputs():
     ends, found, pos = _epochs(3)
     with pytest.raises(ValueError, match=r"positions must be \(N, 2\)"):
         run_timeline(ends, found, pos.T, [0], lambda i: HIT, cnn_latency_us=100)
+
+
+def _rotating(n: int, omega, intrinsics=None, detect=lambda i: HIT, latency=3000):
+    """A timeline whose camera turns at ``omega`` (rad/s) for ``n`` epochs of 1 ms; the SNN
+    reports nothing; one frame at 0 µs."""
+    from spikefuse.sim.geometry import default_intrinsics
+
+    intr = default_intrinsics(320, 240, 70.0) if intrinsics is None else intrinsics
+    tl = FusionTimeline(FrameTimes((0,)), detect, latency, FusionConfig(),
+                        CnnSchedule(mode="fixed", period_us=10**9, trigger_on_suspicion=False),
+                        intrinsics=intr)
+    outs = [tl.step(k * 1000, False, (0.0, 0.0), omega_cam_rad_s=omega) for k in
+            range(1, n + 1)]
+    return tl, outs, intr
+
+
+def test_following_the_rotation_moves_cnn_results_and_the_anchor():
+    from spikefuse.fusion.ego import rotate_pixel, rotation_from_vector
+
+    omega = np.array([0.0, 2.0, 0.0])  # yawing: the scene moves left in the image
+    tl, outs, intr = _rotating(10, omega)
+    cam = (intr.fx, intr.fy, intr.cx, intr.cy)
+    # the detection of the frame at 0 µs arrives at 3 ms: moved by 3 ms of rotation
+    first = next(k for k, o in enumerate(outs) if o.cnn_results)
+    assert first == 2
+    expect = rotate_pixel((100.0, 100.0), rotation_from_vector(omega * 3e-3), *cam)
+    np.testing.assert_allclose(outs[2].cnn_results[0].position, expect)
+    np.testing.assert_allclose(outs[2].fused.position, expect)
+    # the held anchor keeps moving: at 10 ms it is 10 ms of rotation from the frame
+    expect10 = rotate_pixel((100.0, 100.0), rotation_from_vector(omega * 10e-3), *cam)
+    np.testing.assert_allclose(outs[-1].fused.position, expect10, atol=1e-9)
+    assert expect10[0] < expect[0] < 100.0
+    # the box moved with its centre; the CNN stream keeps the detector's raw centre
+    box = outs[2].cnn_results[0].box
+    assert ((box[0] + box[2]) / 2, (box[1] + box[3]) / 2) == pytest.approx(expect)
+    assert tl.streams["cnn"].position[0] == (100.0, 100.0)
+
+
+def test_following_a_still_camera_changes_nothing():
+    still, _, intr = _rotating(12, (0.0, 0.0, 0.0))
+    plain = run_timeline(np.arange(1, 13) * 1000, np.zeros(12, bool), np.zeros((12, 2)), [0],
+                         lambda i: HIT, 3000, FusionConfig(),
+                         CnnSchedule(mode="fixed", period_us=10**9, trigger_on_suspicion=False),
+                         start_us=0)
+    for name in ("snn", "cnn", "fused"):
+        a, b = still.streams[name].arrays(), plain.streams[name].arrays()
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key])
+
+
+def test_following_the_rotation_needs_the_gyro():
+    tl, _, _ = _rotating(2, (0.0, 0.1, 0.0))
+    with pytest.raises(ValueError, match="omega_cam_rad_s"):
+        tl.step(3000, False, (0.0, 0.0))
+    with pytest.raises(ValueError, match="omega_cam_rad_s"):
+        tl.step(3000, False, (0.0, 0.0), omega_cam_rad_s=(0.0, float("inf"), 0.0))
+    # a refused step leaves the timeline as it was: the same epoch can follow
+    tl.step(3000, False, (0.0, 0.0), omega_cam_rad_s=(0.0, 0.1, 0.0))
+    assert len(tl.streams["snn"]) == 3
+    with pytest.raises(ValueError, match="intrinsics"):
+        FusionTimeline(FrameTimes((0,)), lambda i: HIT, 1000,
+                       intrinsics=type("I", (), {"fx": 0.0, "fy": 1.0, "cx": 0, "cy": 0})())
