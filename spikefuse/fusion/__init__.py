@@ -1,5 +1,6 @@
 """Fusion of the SNN and CNN pipelines: Algorithm 2 and the latency-true timeline."""
 
+from spikefuse.fusion.ego import RotationHistory, rotate_pixel, rotation_from_vector
 from spikefuse.fusion.timeline import (
     SCHEDULE_MODES,
     CnnSchedule,
@@ -30,5 +31,5 @@ from spikefuse.fusion.tracker import (
 __all__ = ["SCHEDULE_MODES", "SOURCE_ANCHOR", "SOURCE_NAMES", "SOURCE_NONE", "SOURCE_SNN",
            "CnnResult", "CnnSchedule", "Detection", "FrameSource", "FrameTimes", "FusedOutput",
            "FusionConfig", "FusionState", "FusionTimeline", "FusionTracker", "OutputStream",
-           "TimelineStep", "apply_cnn_result", "detection_to_result", "fusion_step",
-           "run_timeline", "within"]
+           "RotationHistory", "TimelineStep", "apply_cnn_result", "detection_to_result",
+           "fusion_step", "rotate_pixel", "rotation_from_vector", "run_timeline", "within"]
