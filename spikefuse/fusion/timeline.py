@@ -16,6 +16,10 @@ Time is simulated, in µs, on one clock (DESIGN.md, "Fusion (Algorithm 2), time 
   ``trigger_on_suspicion`` the trigger also starts an inference in the periodic modes. A start
   that falls while the engine is busy waits for it. The authors' constants: every 50 epochs,
   every 8 when the box area is under 9000 px².
+- On a moving camera (``intrinsics`` given, the gyro fed at every step) the fusion's positions
+  follow the camera's rotation: a CNN result enters the fusion moved from its frame's capture
+  to the epoch's end, and the held anchor is moved from one epoch end to the next
+  (:mod:`spikefuse.fusion.ego`). The CNN stream keeps the detector's positions.
 
 The engine is advanced lazily at each fusion step, so a closed-loop caller (the chase) can feed
 epochs as they happen; :func:`run_timeline` is the offline wrapper over precomputed SNN outputs.

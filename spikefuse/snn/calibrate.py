@@ -27,6 +27,14 @@ filter's float test ``(E − I_v) − I_d > θ`` is re-evaluated for each trial 
    ``min(quantile, its fraction before this step)``. Bins that no candidate pixel falls in keep
    the prior (``"prior"``) or drop to ``D[j−1]`` (``"hold"``).
 
+A group whose silent fraction stays below ``quantile`` (*short*: no velocity entry within the
+span, and for group 0 — no measurable self-motion, ``V[0] = 0`` — no depth table up to the
+prior, silences it) constrains the depth step only by its fraction before it: at 0 that is no
+constraint, and the depth entries come from the other groups. Short groups are listed in
+:attr:`CalibrationReport.short_groups`; :func:`calibrate` warns (:class:`CalibrationShortfall`)
+naming them, since its tables then do not cancel those recordings' ego-motion at the quantile
+asked for.
+
 So each fitted entry is minimal: lowering any velocity entry with data by one breaks its group's
 quantile (or monotonicity), lowering any depth entry with data by one breaks some group's
 target. The result generalizes as far as the recordings cover the velocity and depth bins.
@@ -36,6 +44,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -49,6 +58,11 @@ from spikefuse.snn.reference import counts_from_events
 from spikefuse.snn.streaming import epoch_inputs
 
 UNSEEN = ("prior", "hold")
+
+
+class CalibrationShortfall(UserWarning):
+    """The fitted tables leave some velocity group's layer 3 silent in fewer epochs than the
+    quantile asked for (see :attr:`CalibrationReport.short_groups`)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -210,6 +224,7 @@ class CalibrationReport:
         group_epochs: epochs per velocity group ``g = 0 … K_v``.
         group_silent: silent fraction per group with the fitted tables (NaN without epochs).
         silent: overall silent fraction.
+        quantile: the silent fraction asked for per group.
     """
 
     velocity_table: tuple[float, ...]
@@ -219,6 +234,27 @@ class CalibrationReport:
     group_epochs: tuple[int, ...]
     group_silent: tuple[float, ...]
     silent: float
+    quantile: float = 1.0
+
+    @property
+    def short_groups(self) -> tuple[int, ...]:
+        """Velocity groups with epochs whose silent fraction is below ``quantile``."""
+        return tuple(g for g, (n, f) in enumerate(zip(self.group_epochs, self.group_silent,
+                                                      strict=True))
+                     if n and f < self.quantile)
+
+    def shortfall_message(self) -> str | None:
+        """One line naming the short groups, or ``None`` when every group reached the
+        quantile."""
+        short = self.short_groups
+        if not short:
+            return None
+        parts = ", ".join(f"velocity group {g} ({self.group_silent[g]:.1%} of "
+                          f"{self.group_epochs[g]} epochs silent)" for g in short)
+        return (f"layer 3 stays silent in fewer than {self.quantile:.1%} of the epochs of "
+                f"{parts} even with the fitted tables: they do not cancel "
+                "these recordings' ego-motion (group 0 = no measurable self-motion, where only "
+                "the depth table and θ act); the depth entries were fitted to the other groups")
 
 
 def fit_tables(data: CalibrationData, quantile: float = 0.99,
@@ -295,6 +331,7 @@ def fit_tables(data: CalibrationData, quantile: float = 0.99,
         group_epochs=tuple(int(m.size) for m in members),
         group_silent=group_silent,
         silent=silent_fraction(data, v_table, d_table),
+        quantile=float(quantile),
     )
 
 
@@ -313,8 +350,15 @@ def calibrate(recordings: Iterable[Recording] | Recording, cfg: FilterConfig,
 
     Returns:
         ``cfg`` with the fitted ``velocity_table`` and ``depth_table``.
+
+    Warns:
+        CalibrationShortfall: when some velocity group's layer 3 stays silent in fewer epochs
+            than ``quantile`` (:meth:`CalibrationReport.shortfall_message`).
     """
     data = extract_calibration_data(recordings, cfg)
     report = fit_tables(data, quantile, unseen)
+    message = report.shortfall_message()
+    if message is not None:
+        warnings.warn(message, CalibrationShortfall, stacklevel=2)
     return dataclasses.replace(cfg, velocity_table=report.velocity_table,
                                depth_table=report.depth_table)

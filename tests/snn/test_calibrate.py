@@ -151,6 +151,45 @@ def test_depth_then_velocity_split_and_minimal():
     assert min(silent_with_filter(recs, fitted)) >= 0.99
 
 
+def test_a_shortfall_is_reported_and_warned():
+    """A still camera (group 0: only D and θ act) before dense flicker at 2.5 m (bin 2): no
+    depth table up to the prior silences it, so the report lists group 0 as short, with its
+    fraction, and calibrate warns naming it; a calibration that reaches its quantile does not
+    warn."""
+    import warnings
+
+    from spikefuse.events import make_events
+    from spikefuse.snn.calibrate import CalibrationShortfall
+
+    rng = np.random.default_rng(5)
+    t, x, y = [], [], []
+    for k in range(20):  # every epoch: 40 % of the pixels fire once
+        on = np.flatnonzero(rng.random(H * W) < 0.4)
+        t.append(np.full(on.size, k * 3780 + 10))
+        x.append(on % W)
+        y.append(on // W)
+    ev = make_events(np.concatenate(t), np.concatenate(x), np.concatenate(y),
+                     np.ones(sum(a.size for a in t), np.int8))
+    rec = Recording(ev, (W, H), self_velocity=SampleHoldSeries(np.array([0]),
+                                                               np.zeros((1, 2))),
+                    depth=SampleHoldSeries(np.array([0]), np.full((1, H, W), 2.5)))
+    cfg = FilterConfig(H, W, depth_table=(0.0, 0.0, 3.0, 3.0, 3.0, 3.0) + (10.0,) * 11)
+    report = fit_tables(extract_calibration_data([rec], cfg), 0.99)
+    assert report.short_groups == (0,) and report.group_epochs[0] == 20
+    assert report.group_silent[0] < 0.99
+    assert "velocity group 0 (0.0% of 20 epochs silent)" in report.shortfall_message()
+    with pytest.warns(CalibrationShortfall, match="group 0"):
+        calibrate([rec], cfg, quantile=0.99)
+    assert fit_tables(extract_calibration_data([rec], cfg), 0.99).quantile == 0.99
+    good = fit_tables(extract_calibration_data(
+        [s.recording for s in prey_free_scenes([(900, 0)], seed=300, **SCENE)], cfg), 0.99)
+    assert good.short_groups == () and good.shortfall_message() is None
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", CalibrationShortfall)
+        calibrate([s.recording for s in prey_free_scenes([(900, 0)], seed=300, **SCENE)], cfg,
+                  quantile=0.99)
+
+
 def test_smallest_feasible():
     assert _smallest_feasible(0.0, 10.0, lambda v: v >= 3.0) == 3.0
     assert _smallest_feasible(2.5, 10.0, lambda v: v >= 2.0) == 2.5
