@@ -203,6 +203,11 @@ def run(args: argparse.Namespace) -> int:
 
     if args.threads is not None and args.threads < 1:
         raise ValueError(f"--threads must be ≥ 1; got {args.threads}")
+    from spikefuse.events.video import VIDEO_SUFFIXES
+
+    if args.follow_rotation and src.suffix.lower() in VIDEO_SUFFIXES:
+        raise ValueError(f"{src}: --follow-rotation needs a gyro and camera intrinsics; a "
+                         "video has neither")
     detector = FrameDetector.from_checkpoint(args.detector, args.score_threshold,
                                              threads=args.threads, verifier=args.verifier)
     fusion = fusion_config(args)
@@ -216,8 +221,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"note: {note}")
         if args.follow_rotation and (rec.imu is None or rec.intrinsics is None):
             raise ValueError(f"{src}: --follow-rotation needs a gyro and camera intrinsics; it "
-                             "has " + ("no gyro" if rec.imu is None else
-                                       "no intrinsics (pass --hfov DEG)"))
+                             "has " + ("no gyro" if rec.imu is None else "no intrinsics"
+                                       + (" (pass --hfov DEG)" if rec.self_velocity is None
+                                          else "")))
         sched_kwargs = {"mode": args.schedule}
         if args.cnn_period_ms is not None:
             sched_kwargs["period_us"] = int(round(args.cnn_period_ms * 1000))

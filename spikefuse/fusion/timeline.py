@@ -237,11 +237,14 @@ class FusionTimeline:
             gyro's angular velocity, a CNN result enters the fusion moved from its frame's
             capture to the epoch's end, and the held anchor and previous SNN position are moved
             from one epoch end to the next (:mod:`spikefuse.fusion.ego`; a frame time between
-            two epoch ends takes the earlier one's rotation). The CNN stream keeps the raw
-            results. ``None``: positions are not moved (a static camera).
+            two epoch ends takes the earlier one's rotation, at most one epoch's turn off; a
+            detection whose direction has turned behind the camera is dropped, not taken as a
+            miss). The CNN stream keeps the raw results. ``None``: positions are not moved (a
+            static camera).
 
     Raises:
-        ValueError: for a negative latency.
+        ValueError: for a negative latency, or ``intrinsics`` without finite ``fx, fy > 0, cx,
+            cy``.
     """
 
     def __init__(
@@ -282,11 +285,21 @@ class FusionTimeline:
         self._camera = None
         self._rotation: RotationHistory | None = None
         if intrinsics is not None:
-            self._camera = tuple(float(getattr(intrinsics, k)) for k in ("fx", "fy", "cx", "cy"))
+            try:
+                self._camera = tuple(float(getattr(intrinsics, k))
+                                     for k in ("fx", "fy", "cx", "cy"))
+            except (AttributeError, TypeError, ValueError) as exc:
+                raise ValueError(f"intrinsics must have numeric fx, fy, cx, cy (px), e.g. a "
+                                 f"CameraIntrinsics; got {intrinsics!r}") from exc
             if not all(math.isfinite(v) for v in self._camera) or min(self._camera[:2]) <= 0:
                 raise ValueError(f"intrinsics need finite fx, fy > 0, cx, cy; got "
                                  f"{self._camera!r}")
             self._rotation = RotationHistory(int(start_us))
+
+    @property
+    def rotation(self) -> RotationHistory | None:
+        """The camera's integrated rotation (with ``intrinsics``), else ``None``."""
+        return self._rotation
 
     def _rotated(self, point: tuple[float, float], t0_us: int,
                  t1_us: int) -> tuple[float, float] | None:
@@ -306,9 +319,9 @@ class FusionTimeline:
         moved = []
         for r in results:
             p = self._rotated(r.position, r.frame_t_us, e) if r.found else r.position
-            if p is None:
-                r = r._replace(found=False, box=None)
-            elif r.found:
+            if p is None:  # turned more than 90° since the frame: it cannot be placed now
+                continue
+            if r.found:
                 dx, dy = p[0] - r.position[0], p[1] - r.position[1]
                 box = None if r.box is None else (r.box[0] + dx, r.box[1] + dy,
                                                   r.box[2] + dx, r.box[3] + dy)
@@ -388,6 +401,9 @@ class FusionTimeline:
                 raise ValueError("this timeline follows the camera's rotation (intrinsics "
                                  "given): step() needs omega_cam_rad_s, the gyro's angular "
                                  f"velocity as three finite rad/s; got {omega_cam_rad_s!r}")
+            if e < self._rotation.t_us[-1]:
+                raise ValueError(f"epoch end {e} µs is before the clock's start "
+                                 f"{self._rotation.t_us[-1]} µs")
         self._last_epoch_end = e
         a = e + self.snn_latency_us
         started = self._advance(a)

@@ -178,7 +178,8 @@ def track_recording(
             since their frame (:class:`~spikefuse.fusion.FusionTimeline`'s ``intrinsics``),
             from the recording's gyro held at each epoch's start; needs ``recording.imu`` and
             ``recording.intrinsics``. The CNN-only stream is unchanged.
-        imu_to_camera: the IMU's axes in the camera frame (default: aligned).
+        imu_to_camera: the IMU's axes in the camera frame, for ``follow_rotation`` only
+            (default: aligned; the filter's self-velocity uses the recording's own).
 
     Returns:
         The :class:`TrackResult`.
@@ -196,6 +197,11 @@ def track_recording(
         raise ValueError(f"max_epochs must be ≥ 1 or None; got {max_epochs!r}")
     if recording.frames is None:
         raise ValueError("the recording has no RGB frames for the CNN")
+    if imu_to_camera is not None and not (follow_rotation
+                                          and isinstance(imu_to_camera, ImuToCamera)):
+        raise ValueError("imu_to_camera (an ImuToCamera) is used only with follow_rotation; "
+                         f"got {type(imu_to_camera).__name__} with follow_rotation="
+                         f"{follow_rotation}")
     if follow_rotation and (recording.imu is None or recording.intrinsics is None):
         raise ValueError("following the camera's rotation needs the recording's gyro and "
                          "intrinsics; it has " + ("no gyro" if recording.imu is None else

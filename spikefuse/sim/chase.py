@@ -231,11 +231,11 @@ class ChaseController:
             config.fusion, config.resolved_schedule(),
             snn_latency_us=int(round(self.snn_latency_ms * 1000)),
             intrinsics=intrinsics if config.follow_rotation else None)
-        self.last_omega: np.ndarray | None = None
         self.rng = np.random.default_rng(config.seed)
         self.last_tick_us: int | None = None
         self.commands: list[tuple[int, VelocityCommand, bool]] = []  # (t, command, searching)
-        self.predator_path: list[tuple[int, np.ndarray, float]] = []  # (t, position, yaw)
+        # (t, position, yaw, pitch) per tick
+        self.predator_path: list[tuple[int, np.ndarray, float, float]] = []
 
     @staticmethod
     def _gyro(obs: Observation) -> np.ndarray:
@@ -279,14 +279,14 @@ class ChaseController:
             v_h, v_v = self._self_velocity(obs)
             depth = None if obs.depth is None else np.asarray(obs.depth, dtype=np.float64)
             out = self.filter.end_epoch(v_h, v_v, depth)
-            omega = self._gyro(obs)
+            # the state at a tick carries the rates held since the previous tick (the sim
+            # applies this tick's command afterwards): the reading now is the epoch's rate
             self.timeline.step(t_us, bool(out.found),
                                (float(out.position[0]), float(out.position[1])),
-                               omega_cam_rad_s=0.5 * (omega + self.last_omega))
-        self.last_omega = self._gyro(obs)
+                               omega_cam_rad_s=self._gyro(obs))
         self.last_tick_us = t_us
         self.predator_path.append((t_us, np.array(obs.predator.position, dtype=float),
-                                   float(obs.predator.yaw_rad)))
+                                   float(obs.predator.yaw_rad), float(obs.predator.pitch_rad)))
         est = self._estimate(t_us)
         cfg = self.config
         if est is None:

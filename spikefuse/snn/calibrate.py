@@ -27,13 +27,14 @@ filter's float test ``(E − I_v) − I_d > θ`` is re-evaluated for each trial 
    ``min(quantile, its fraction before this step)``. Bins that no candidate pixel falls in keep
    the prior (``"prior"``) or drop to ``D[j−1]`` (``"hold"``).
 
-A group whose silent fraction stays below ``quantile`` (*short*: no velocity entry within the
-span, and for group 0 — no measurable self-motion, ``V[0] = 0`` — no depth table up to the
-prior, silences it) constrains the depth step only by its fraction before it: at 0 that is no
-constraint, and the depth entries come from the other groups. Short groups are listed in
-:attr:`CalibrationReport.short_groups`; :func:`calibrate` warns (:class:`CalibrationShortfall`)
-naming them, since its tables then do not cancel those recordings' ego-motion at the quantile
-asked for.
+Only group 0 can end below ``quantile`` (*short*): a velocity entry of ``⌈max E − θ⌉`` silences
+any other group, but group 0 — epochs sweeping less than one velocity step ``Δ_v`` px, where
+``V[0] = 0`` — has only the depth table (at most its prior) and ``θ``. A short group constrains
+the depth step only by its fraction before it; at 0 that is no constraint at all, so the depth
+entries are lowered as far as the other groups allow (to their minimum when there are none).
+:attr:`CalibrationReport.short_groups` lists short groups; :func:`calibrate` warns
+(:class:`CalibrationShortfall`) naming them, since its tables then do not cancel those
+recordings' ego-motion at the quantile asked for.
 
 So each fitted entry is minimal: lowering any velocity entry with data by one breaks its group's
 quantile (or monotonicity), lowering any depth entry with data by one breaks some group's
@@ -253,8 +254,9 @@ class CalibrationReport:
                           f"{self.group_epochs[g]} epochs silent)" for g in short)
         return (f"layer 3 stays silent in fewer than {self.quantile:.1%} of the epochs of "
                 f"{parts} even with the fitted tables: they do not cancel "
-                "these recordings' ego-motion (group 0 = no measurable self-motion, where only "
-                "the depth table and θ act); the depth entries were fitted to the other groups")
+                "these recordings' ego-motion (group 0: less than one velocity step of sweep "
+                "per epoch, where only the depth table and θ act; the depth entries were "
+                "lowered without regard to it)")
 
 
 def fit_tables(data: CalibrationData, quantile: float = 0.99,

@@ -103,7 +103,7 @@ def test_track_refuses_bad_options(tmp_path, labelled_video, checkpoint, capsys)
     assert "missing.csv" in capsys.readouterr().err
     assert not (tmp_path / "x.csv").exists()
     # a video has no gyro: following the camera's rotation is refused, nothing written
-    with pytest.raises(ValueError, match="--follow-rotation needs a gyro"):
-        _run([str(labelled_video), "--detector", str(checkpoint), "--follow-rotation",
+    with pytest.raises(ValueError, match="--follow-rotation needs a gyro.*a video has neither"):
+        _run([str(labelled_video), "--detector", str(tmp_path / "none.pt"), "--follow-rotation",
               "--cnn-latency-ms", "50", "--out", str(tmp_path / "x.csv"), "--no-video"])
     assert not (tmp_path / "x.csv").exists()

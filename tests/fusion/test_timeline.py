@@ -229,3 +229,14 @@ def test_following_the_rotation_needs_the_gyro():
     with pytest.raises(ValueError, match="intrinsics"):
         FusionTimeline(FrameTimes((0,)), lambda i: HIT, 1000,
                        intrinsics=type("I", (), {"fx": 0.0, "fy": 1.0, "cx": 0, "cy": 0})())
+    with pytest.raises(ValueError, match="fx, fy, cx, cy"):
+        FusionTimeline(FrameTimes((0,)), lambda i: HIT, 1000, intrinsics=(200.0, 200.0))
+    # an epoch ending before the clock's start is refused before anything changes
+    from spikefuse.sim.geometry import default_intrinsics
+
+    late = FusionTimeline(FrameTimes((0,)), lambda i: HIT, 1000, start_us=5000,
+                          intrinsics=default_intrinsics(320, 240, 70.0))
+    with pytest.raises(ValueError, match="before the clock's start"):
+        late.step(3000, False, (0.0, 0.0), omega_cam_rad_s=(0.0, 0.0, 0.0))
+    late.step(6000, False, (0.0, 0.0), omega_cam_rad_s=(0.0, 0.0, 0.0))
+    assert len(late.streams["snn"]) == 1

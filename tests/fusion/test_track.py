@@ -63,8 +63,9 @@ def test_following_the_rotation_moves_the_fused_anchor_not_the_cnn_stream():
             CnnSchedule(mode="max_rate", trigger_on_suspicion=False), 100)
     plain = track_recording(*args)
     turned = track_recording(*args, follow_rotation=True)
-    np.testing.assert_array_equal(plain.cnn_timeline.streams["cnn"].arrays()["position"],
-                                  turned.cnn_timeline.streams["cnn"].arrays()["position"])
+    for tl in ("cnn_timeline", "fused_timeline"):  # the CNN streams keep the raw boxes
+        np.testing.assert_array_equal(getattr(plain, tl).streams["cnn"].arrays()["position"],
+                                      getattr(turned, tl).streams["cnn"].arrays()["position"])
     a = plain.fused_timeline.streams["fused"].arrays()
     b = turned.fused_timeline.streams["fused"].arrays()
     assert np.array_equal(a["found"], b["found"]) and a["found"].sum() > 50
@@ -83,3 +84,17 @@ def test_following_the_rotation_needs_a_gyro_and_intrinsics(gyro, intr, match, m
     with pytest.raises(ValueError, match=match):
         track_recording(_turning_recording(gyro, intr), FilterConfig(width=64, height=48),
                         _never, 63_000, follow_rotation=True)
+
+
+def test_imu_to_camera_only_with_follow_rotation(monkeypatch):
+    import spikefuse.fusion.track as track
+    from spikefuse.events.imu import ImuToCamera
+
+    monkeypatch.setattr(track, "run_filter", _never)
+    rec = _turning_recording()
+    with pytest.raises(ValueError, match="imu_to_camera"):
+        track_recording(rec, FilterConfig(width=64, height=48), _never, 63_000,
+                        imu_to_camera=ImuToCamera())
+    with pytest.raises(ValueError, match="imu_to_camera"):
+        track_recording(rec, FilterConfig(width=64, height=48), _never, 63_000,
+                        follow_rotation=True, imu_to_camera=np.eye(3))

@@ -103,3 +103,36 @@ def test_short_chase_end_to_end():
     assert res.predator_xy.shape == res.prey_xy.shape == (n_epochs + 1, 2)
     assert np.isfinite(res.distance_m).any()
     assert res.reports["cnn"].score.accuracy == pytest.approx(1.0)  # the oracle is exact
+
+
+def test_following_the_rotation_integrates_the_predators_true_turn():
+    """With ``follow_rotation`` the timeline's integrated rotation between any two ticks is
+    the predator's camera rotation between them (from its logged yaw and pitch), to well under
+    a pixel at the image corners — the gyro reading at a tick is the rate held over the epoch
+    just ended."""
+    from spikefuse.fusion.ego import rotate_pixel
+    from spikefuse.sim.geometry import camera_rotation
+
+    sim = SimConfig(world="sparse-forest", seconds=0.4, width=96, height=72,
+                    trajectory=TrajectoryConfig(kind="zigzag", speed_m_s=3.0,
+                                                start_distance_m=3.0), seed=1)
+    _, ctl, _ = run_chase(sim, ChaseConfig(mode="fused", cnn_latency_ms=30.0,
+                                           snn_latency_ms=0.1, follow_rotation=True),
+                          oracle_detector(), oracle=True)
+    hist = ctl.timeline.rotation
+    path = ctl.predator_path
+    intr = default_intrinsics(96, 72, sim.hfov_deg)
+    cam = (intr.fx, intr.fy, intr.cx, intr.cy)
+    turned = 0.0
+    for i, j in [(0, 20), (10, 60), (30, 104), (0, 104)]:
+        (t0, _, yaw0, pitch0), (t1, _, yaw1, pitch1) = path[i], path[j]
+        true = camera_rotation(yaw0, pitch0).T @ camera_rotation(yaw1, pitch1)
+        turned = max(turned, abs(yaw1 - yaw0) + abs(pitch1 - pitch0))
+        for p in [(intr.cx, intr.cy), (0.0, 0.0), (95.0, 71.0)]:
+            a = rotate_pixel(p, true, *cam)
+            b = rotate_pixel(p, hist.between(t0, t1), *cam)
+            assert np.hypot(a[0] - b[0], a[1] - b[1]) < 0.05
+    assert turned > 0.05  # the predator really turned (rad)
+    assert ChaseConfig().follow_rotation is False
+    assert run_chase(sim, ChaseConfig(mode="cnn", cnn_latency_ms=30.0, snn_latency_ms=0.1),
+                     oracle_detector(), oracle=True)[1].timeline.rotation is None
