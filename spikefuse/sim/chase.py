@@ -8,7 +8,8 @@
    with the paper's ``V·(1 ± noise/100)`` noise, as ``v_h = f_x·|ω_y|``, ``v_v = f_y·|ω_x|``;
    the translation is not known to an IMU) and the latest depth map;
 2. steps a :class:`~spikefuse.fusion.FusionTimeline` (the CNN engine runs the detector on the
-   latest frame with the given latency, one inference at a time);
+   latest frame with the given latency, one inference at a time; with ``follow_rotation`` the
+   gyro's reading, the rate held over the epoch just ended, moves the fusion's positions);
 3. steers on the latest output *available* at the tick of the stream its ``mode`` names
    (``"fused"``, ``"cnn"``, ``"snn"``): turn (yaw, pitch) to centre the target, approach with a
    speed that falls as the target's apparent size (the last CNN box area) grows; keep going

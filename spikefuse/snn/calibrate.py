@@ -255,8 +255,8 @@ class CalibrationReport:
         return (f"layer 3 stays silent in fewer than {self.quantile:.1%} of the epochs of "
                 f"{parts} even with the fitted tables: they do not cancel "
                 "these recordings' ego-motion (group 0: less than one velocity step of sweep "
-                "per epoch, where only the depth table and θ act; the depth entries were "
-                "lowered without regard to it)")
+                "per epoch, where only the depth table and θ act; lowering the depth entries "
+                "only kept its silent share from falling)")
 
 
 def fit_tables(data: CalibrationData, quantile: float = 0.99,
