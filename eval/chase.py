@@ -223,10 +223,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="other FusionConfig settings over the chase's (40 px radii), e.g. "
                         "anchor_follows_snn=false consistent_output=anchor (the paper's "
                         "pseudo-code); values are JSON (true, false, null, numbers) or text")
-    p.add_argument("--follow-rotation", action="store_true",
-                   help="the fusion moves the CNN's positions with the predator's rotation "
-                        "since their frame, from the gyro (ChaseConfig.follow_rotation); the "
-                        "CNN-only chases are unchanged")
+    p.add_argument("--no-follow-rotation", dest="follow_rotation", action="store_false",
+                   help="the fusion uses the CNN's positions as the detector gave them, not "
+                        "moved with the predator's rotation since their frame (the gyro; "
+                        "ChaseConfig.follow_rotation, on by default; the CNN-only chases are "
+                        "the same either way)")
     p.add_argument("--jobs", type=int, default=1, help="parallel processes (1)")
     args = p.parse_args(argv)
     fusion_overrides = parse_fusion_overrides(args.fusion)

@@ -71,8 +71,8 @@ class ChaseConfig:
         follow_rotation: the fusion moves the CNN's positions (and its held anchor) with the
             predator's rotation since the frame was captured, from the gyro
             (:class:`~spikefuse.fusion.FusionTimeline`'s ``intrinsics``); the CNN-only stream
-            stays as the detector gave it. Off by default: in the chase protocol it kept the
-            prey in view longer in the sparse forest and shorter in the dense one (README).
+            stays as the detector gave it. On by default: in the chase protocol the fused
+            chases kept the prey in view longer with it in both forests (README).
         seed: seed of the velocity noise.
     """
 
@@ -90,7 +90,7 @@ class ChaseConfig:
     schedule: CnnSchedule | None = None
     fusion: FusionConfig = field(
         default_factory=lambda: FusionConfig(snn_radius_px=40.0, anchor_radius_px=40.0))
-    follow_rotation: bool = False
+    follow_rotation: bool = True
     seed: int = 0
 
     def __post_init__(self) -> None:

@@ -116,18 +116,18 @@ def test_follow_rotation_is_recorded_and_old_folders_resume_without_it(tmp_path,
     args = ["--worlds", "sparse-forest", "--trajectories", "straight", "--seeds", "0",
             "--seconds", "0.2", "--size", "96x72", "--oracle", "--cnn-latency-ms", "30",
             "--modes", "fused"]
-    assert chase_script.main(["--out", str(tmp_path / "new"), *args, "--follow-rotation"]) == 0
+    assert chase_script.main(["--out", str(tmp_path / "new"), *args]) == 0
     settings = json.loads((tmp_path / "new" / "settings.json").read_text())
     assert settings["follow_rotation"] is True
     with pytest.raises(ValueError, match="follow_rotation"):
-        chase_script.main(["--out", str(tmp_path / "new"), *args])
+        chase_script.main(["--out", str(tmp_path / "new"), *args, "--no-follow-rotation"])
     # a folder written before the option existed holds chases that did not follow it
     old = tmp_path / "old"
     old.mkdir()
     (old / "settings.json").write_text(json.dumps(
         {k: v for k, v in settings.items() if k != "follow_rotation"}))
     capsys.readouterr()
-    assert chase_script.main(["--out", str(old), *args]) == 0
+    assert chase_script.main(["--out", str(old), *args, "--no-follow-rotation"]) == 0
     assert "1 chases to run" in capsys.readouterr().out
     with pytest.raises(ValueError, match="follow_rotation"):
-        chase_script.main(["--out", str(old), *args, "--follow-rotation"])
+        chase_script.main(["--out", str(old), *args])

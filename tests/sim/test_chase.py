@@ -133,6 +133,7 @@ def test_following_the_rotation_integrates_the_predators_true_turn():
             b = rotate_pixel(p, hist.between(t0, t1), *cam)
             assert np.hypot(a[0] - b[0], a[1] - b[1]) < 0.05
     assert turned > 0.05  # the predator really turned (rad)
-    assert ChaseConfig().follow_rotation is False
-    assert run_chase(sim, ChaseConfig(mode="cnn", cnn_latency_ms=30.0, snn_latency_ms=0.1),
+    assert ChaseConfig().follow_rotation is True
+    assert run_chase(sim, ChaseConfig(mode="cnn", cnn_latency_ms=30.0, snn_latency_ms=0.1,
+                                      follow_rotation=False),
                      oracle_detector(), oracle=True)[1].timeline.rotation is None
