@@ -21,6 +21,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from spikefuse.cli.filter_cmd import (
     add_filter_config_arguments,
     add_hfov_argument,
@@ -36,6 +38,25 @@ if TYPE_CHECKING:
 HELP = "localize with SNN, CNN and their fusion on one latency-true clock; table, CSV, video"
 
 CSV_COLUMNS = ("stream", "t_us", "found", "x", "y", "latency_us", "source", "suspicion")
+
+
+def turning_note(rec, min_rate_rad_s: float = 0.2) -> str | None:
+    """A hint to use ``--follow-rotation`` when the recording's gyro shows the camera turning.
+
+    Args:
+        rec: the open recording.
+        min_rate_rad_s: the peak angular rate (rad/s, any axis) from which the hint is given.
+
+    Returns:
+        The note, or ``None`` (no gyro or intrinsics, or a camera that barely turns).
+    """
+    if rec.imu is None or rec.intrinsics is None or len(rec.imu.t_us) == 0:
+        return None
+    peak = float(np.abs(np.asarray(rec.imu.gyro, dtype=np.float64)).max())
+    if not peak >= min_rate_rad_s:
+        return None
+    return (f"the camera turns (gyro up to {peak:.2f} rad/s): --follow-rotation moves the "
+            "CNN's positions with it in the fused system")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -224,6 +245,9 @@ def run(args: argparse.Namespace) -> int:
                              "has " + ("no gyro" if rec.imu is None else "no intrinsics"
                                        + (" (pass --hfov DEG)" if rec.self_velocity is None
                                           else "")))
+        turn = turning_note(rec) if not args.follow_rotation else None
+        if turn is not None:
+            print(f"note: {turn}")
         sched_kwargs = {"mode": args.schedule}
         if args.cnn_period_ms is not None:
             sched_kwargs["period_us"] = int(round(args.cnn_period_ms * 1000))

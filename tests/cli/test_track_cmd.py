@@ -107,3 +107,23 @@ def test_track_refuses_bad_options(tmp_path, labelled_video, checkpoint, capsys)
         _run([str(labelled_video), "--detector", str(tmp_path / "none.pt"), "--follow-rotation",
               "--cnn-latency-ms", "50", "--out", str(tmp_path / "x.csv"), "--no-video"])
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_a_turning_camera_gets_a_follow_rotation_hint():
+    from spikefuse.events import Recording, make_events
+    from spikefuse.events.recording import CameraIntrinsics, ImuData
+
+    ev = make_events(np.arange(5), np.arange(5), np.arange(5))
+    intr = CameraIntrinsics.from_fov(32, 24, 70.0)
+    t = np.arange(0, 10_000, 1000)
+
+    def rec(rate, intrinsics=intr):
+        gyro = np.zeros((t.size, 3))
+        gyro[3, 1] = rate
+        return Recording(ev, (32, 24), imu=ImuData(t, gyro), intrinsics=intrinsics)
+
+    note = track_cmd.turning_note(rec(-0.8))
+    assert "0.80 rad/s" in note and "--follow-rotation" in note
+    assert track_cmd.turning_note(rec(0.05)) is None  # barely turning
+    assert track_cmd.turning_note(rec(0.8, None)) is None  # the gyro cannot be used
+    assert track_cmd.turning_note(Recording(ev, (32, 24))) is None
