@@ -18,6 +18,7 @@ from pathlib import Path
 
 
 def main(argv=None) -> int:
+    from spikefuse.cli.outputs import check_output_folder
     from spikefuse.export._scripts import add_filter_arguments, filter_from_args
     from spikefuse.export.hls import DEFAULT_LANES, LANE_CHOICES, VECTOR_SOURCES, to_hls
 
@@ -37,9 +38,7 @@ def main(argv=None) -> int:
     ap.add_argument("--overwrite", action="store_true",
                     help="replace a generation already in --out")
     args = ap.parse_args(argv)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out} is a file; a generation is a folder")
+    out = check_output_folder(Path(args.out), "a generation is a folder")
     generated = sorted(p.name for p in out.glob("*") if p.name in ("sf_params.h", "manifest.json")
                        or (p.name.startswith("golden_") and p.suffix == ".txt"))
     if generated and not args.overwrite:

@@ -53,11 +53,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"spikefuse {args.command}: not available in this build", file=sys.stderr)
         return 2
     module = importlib.import_module(args._module)
-    try:
-        return int(module.run(args) or 0)
-    except (ValueError, OSError) as exc:  # bad input, or a path the system refuses
-        print(f"spikefuse {args.command}: error: {exc}", file=sys.stderr)
-        return 1
+    return script_main(lambda _: module.run(args), f"spikefuse {args.command}")
 
 
 def script_main(main_fn, prog: str, argv: list[str] | None = None) -> int:

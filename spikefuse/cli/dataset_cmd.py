@@ -39,6 +39,7 @@ import time
 from pathlib import Path
 
 from spikefuse.cli.inputs import finite_float
+from spikefuse.cli.outputs import check_output_folder
 from spikefuse.cli.simulate_cmd import Mp4Writer, add_sim_arguments, config_from_args
 
 HELP = "write many simulated sequences (videos + frame labels + index.csv, optional recordings)"
@@ -130,9 +131,7 @@ def run(args: argparse.Namespace) -> int:
     from spikefuse.sim.simulate import frame_labels, simulate
     from spikefuse.sim.world import load_world
 
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out} is a file; the dataset is a folder")
+    out = check_output_folder(Path(args.out), "the dataset is a folder")
     seeds = parse_seeds(args.seeds)
     if args.seconds <= 0:
         raise ValueError("--seconds must be > 0")

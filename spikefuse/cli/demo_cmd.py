@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 from spikefuse.cli.inputs import finite_float
+from spikefuse.cli.outputs import check_output_folder
 
 HELP = "the built-in closed-loop chase: CNN-only against fused, table, plots and video"
 
@@ -100,9 +101,7 @@ def run(args: argparse.Namespace) -> int:
                     seed=int(args.seed))
     fcfg = FilterConfig(width=width, height=height, epoch_us=sim.epoch_us,
                         hist_bin=int(args.hist_bin))
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out} is a file; the demo writes a folder")
+    out = check_output_folder(Path(args.out), "the demo writes a folder")
     out.mkdir(parents=True, exist_ok=True)
     existing = [name for name in _OUTPUTS if (out / name).exists()]
     if existing and not args.overwrite:

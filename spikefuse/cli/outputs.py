@@ -35,6 +35,22 @@ def check_output(path: Path, overwrite: bool, suffixes: tuple[str, ...]) -> Path
     return path
 
 
+def check_output_folder(path: Path, what: str) -> Path:
+    """An output folder's path, refused when a file has that name.
+
+    Args:
+        path: the folder (it may not exist yet).
+        what: the end of the message, e.g. ``"the demo writes a folder"``.
+
+    Raises:
+        ValueError: ``--out PATH is a file; <what>``.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"--out {path} is a file; {what}")
+    return path
+
+
 def temp_beside(path: Path) -> Path:
     """A new empty temporary file in ``path``'s folder, with its suffix (rename it into place
     with :func:`os.replace` when complete)."""

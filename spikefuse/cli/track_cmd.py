@@ -50,7 +50,9 @@ def turning_note(rec, min_rate_rad_s: float = 0.2) -> str | None:
     Returns:
         The note, or ``None`` (no gyro or intrinsics, or a camera that barely turns).
     """
-    if rec.imu is None or rec.intrinsics is None or len(rec.imu.t_us) == 0:
+    from spikefuse.fusion.track import missing_rotation_inputs
+
+    if missing_rotation_inputs(rec) is not None:
         return None
     peak = float(np.abs(np.asarray(rec.imu.gyro, dtype=np.float64)).max())
     if not peak >= min_rate_rad_s:
@@ -199,7 +201,7 @@ def _annotated_frames(rec, result, fps: float):
 def run(args: argparse.Namespace) -> int:
     from spikefuse.detect.infer import FrameDetector
     from spikefuse.fusion import CnnSchedule
-    from spikefuse.fusion.track import track_recording
+    from spikefuse.fusion.track import missing_rotation_inputs, track_recording
 
     src = Path(args.input)
     out_path = Path(args.out) if args.out else Path.cwd() / f"{src.stem}.track.csv"
@@ -240,11 +242,12 @@ def run(args: argparse.Namespace) -> int:
         note = apply_hfov(args, rec)
         if note is not None:
             print(f"note: {note}")
-        if args.follow_rotation and (rec.imu is None or rec.intrinsics is None):
+        missing = missing_rotation_inputs(rec) if args.follow_rotation else None
+        if missing is not None:
+            hint = " (pass --hfov DEG)" if missing == "no intrinsics" and \
+                rec.self_velocity is None else ""
             raise ValueError(f"{src}: --follow-rotation needs a gyro and camera intrinsics; it "
-                             "has " + ("no gyro" if rec.imu is None else "no intrinsics"
-                                       + (" (pass --hfov DEG)" if rec.self_velocity is None
-                                          else "")))
+                             f"has {missing}{hint}")
         turn = turning_note(rec) if not args.follow_rotation else None
         if turn is not None:
             print(f"note: {turn}")

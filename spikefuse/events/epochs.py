@@ -12,7 +12,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from spikefuse.events.types import DEFAULT_EPOCH_US, check_sensor_size
+from spikefuse.events.types import DEFAULT_EPOCH_US, check_sensor_size, first_decrease
 
 
 class Epoch(NamedTuple):
@@ -99,8 +99,8 @@ def iter_epochs(
         if t.size == 0:
             return
         t_end_us = int(t[-1])
-    if t.size > 1 and bool((np.diff(t) < 0).any()):
-        i = int(np.argmax(np.diff(t) < 0)) + 1
+    i = first_decrease(t)
+    if i is not None:
         raise ValueError(f"events must be sorted by time; t decreases at event {i} "
                          f"({int(t[i - 1])} → {int(t[i])} µs)")
     edges = epoch_edges(t_start_us, t_end_us, epoch_us)

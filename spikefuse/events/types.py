@@ -176,13 +176,19 @@ def validate_events(events, sensor_size: tuple[int, int] | None = None) -> np.nd
                 f"event {i} has y={int(events['y'][i])} outside the sensor (height {height})"
             )
     t = events["t"]
-    dec = np.flatnonzero(t[1:] < t[:-1])
-    if dec.size:
-        i = int(dec[0]) + 1
+    i = first_decrease(t)
+    if i is not None:
         raise ValueError(
             f"timestamps decrease at event {i}: t={int(t[i])} µs after t={int(t[i - 1])} µs"
         )
     return events
+
+
+def first_decrease(t: np.ndarray) -> int | None:
+    """Index ``i`` of the first timestamp smaller than the one before it, or ``None`` when
+    ``t`` never decreases."""
+    dec = np.flatnonzero(t[1:] < t[:-1])
+    return int(dec[0]) + 1 if dec.size else None
 
 
 def check_sensor_size(sensor_size) -> tuple[int, int]:

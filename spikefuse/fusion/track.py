@@ -141,6 +141,14 @@ class TrackResult:
                 "fused": self.fused_timeline.streams["fused"]}
 
 
+def missing_rotation_inputs(recording: Recording) -> str | None:
+    """What following the camera's rotation lacks in ``recording``: ``"no gyro"``,
+    ``"no intrinsics"``, or ``None`` when it has both."""
+    if recording.imu is None or len(recording.imu.t_us) == 0:
+        return "no gyro"
+    return "no intrinsics" if recording.intrinsics is None else None
+
+
 def _whole_at_least(v, low: int) -> bool:
     return is_whole_number(v) and v >= low
 
@@ -202,10 +210,11 @@ def track_recording(
         raise ValueError("imu_to_camera (an ImuToCamera) is used only with follow_rotation; "
                          f"got {type(imu_to_camera).__name__} with follow_rotation="
                          f"{follow_rotation}")
-    if follow_rotation and (recording.imu is None or recording.intrinsics is None):
+    missing = missing_rotation_inputs(recording) if follow_rotation else None
+    if missing is not None:
         raise ValueError("following the camera's rotation needs the recording's gyro and "
-                         "intrinsics; it has " + ("no gyro" if recording.imu is None else
-                                                  "no intrinsics (give a field of view)"))
+                         f"intrinsics; it has {missing}"
+                         + (" (give a field of view)" if missing == "no intrinsics" else ""))
     snn = run_filter(recording, filter_config, max_epochs)
     if snn.epoch_end_us.size == 0:
         raise ValueError("the recording holds no epoch of events")
@@ -251,4 +260,5 @@ def track_recording(
                        duration)
 
 
-__all__ = ["CachedFrameDetector", "SnnRun", "TrackResult", "run_filter", "track_recording"]
+__all__ = ["CachedFrameDetector", "SnnRun", "TrackResult", "missing_rotation_inputs",
+           "run_filter", "track_recording"]
