@@ -166,6 +166,16 @@ def _summary(rows: list[dict]) -> list[dict]:
     return out
 
 
+def effective_fusion(overrides: dict, miss_resets_suspicion: bool, base=None) -> dict:
+    """The fusion settings a chase runs with (``base``: ``ChaseConfig``'s default), as a dict
+    for ``settings.json``: a folder's chases keep their meaning when the default changes."""
+    from spikefuse.sim.chase import ChaseConfig
+
+    base = ChaseConfig().fusion if base is None else base
+    return dataclasses.asdict(dataclasses.replace(
+        base, miss_resets_suspicion=miss_resets_suspicion, **overrides))
+
+
 def check_settings(args: argparse.Namespace, size: tuple[int, int], fusion: dict) -> None:
     """Builds every setting of the protocol once, so a bad one fails before the output
     folder (and its ``settings.json``) is written.
@@ -243,7 +253,8 @@ def main(argv: list[str] | None = None) -> int:
                 "verifier": args.verifier,
                 "oracle": args.oracle, "cnn_latency_ms": args.cnn_latency_ms,
                 "hist_bin": args.hist_bin, "miss_resets_suspicion": args.miss_resets_suspicion,
-                "fusion": fusion_overrides, "follow_rotation": args.follow_rotation}
+                "fusion": fusion_overrides, "follow_rotation": args.follow_rotation,
+                "fusion_config": effective_fusion(fusion_overrides, args.miss_resets_suspicion)}
     settings_path = out / "settings.json"
     measured = None
     if settings_path.exists():  # a resumed protocol: the same settings, the same latency
@@ -252,7 +263,13 @@ def main(argv: list[str] | None = None) -> int:
         old.setdefault("miss_resets_suspicion", False)  # folders written before the options
         old.setdefault("fusion", {})
         old.setdefault("follow_rotation", False)
-        diff = sorted(k for k in settings if old.get(k) != settings[k])
+        from spikefuse.fusion.tracker import FusionConfig
+
+        old.setdefault("fusion_config", effective_fusion(  # before the SNN-trust check
+            old["fusion"], old["miss_resets_suspicion"],
+            FusionConfig(snn_radius_px=40.0, anchor_radius_px=40.0)))
+        # the overrides are compared through the settings they give (fusion_config)
+        diff = sorted(k for k in settings if k != "fusion" and old.get(k) != settings[k])
         if diff:
             raise ValueError(f"{out} holds chases run with other settings ({', '.join(diff)}: "
                              f"{ {k: old.get(k) for k in diff} }); use another --out")

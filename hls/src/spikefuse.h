@@ -75,6 +75,9 @@ typedef struct {
     int32_t miss_drops_anchor;
     int32_t miss_resets_suspicion;
     int64_t anchor_max_age_us;  /* < 0: never (None) */
+    int32_t trust_window;         /* SNN-trust checks kept, 0..32 (0: no check) */
+    int32_t trust_min_agreements; /* the SNN is trusted while this many of them agree */
+    int32_t trust_unchecked;      /* 1: checks not yet made count as agreeing */
 } sf_fusion_config_t;
 
 /* FusionState. */
@@ -86,6 +89,8 @@ typedef struct {
     double anchor_area_px2;
     int32_t has_prev;
     double prev_x, prev_y;
+    int32_t trust_checks;      /* SNN-trust checks made, capped at trust_window */
+    uint32_t trust_agreements; /* their outcomes, newest in bit 0 */
 } sf_fusion_state_t;
 
 /* CnnResult (available_t_us and score are carried but, as in Python, not used by the step). */
@@ -107,6 +112,7 @@ typedef struct {
     int32_t suspicion;
     int32_t request_cnn;
     int32_t snn_consistent;
+    int32_t snn_trusted;
 } sf_fused_t;
 
 /* The initial state: suspicion 0, no anchor, no previous SNN output. */

@@ -29,6 +29,19 @@ void sf_fusion_init(sf_fusion_state_t *state) {
     state->has_prev = 0;
     state->prev_x = 0.0;
     state->prev_y = 0.0;
+    state->trust_checks = 0;
+    state->trust_agreements = 0u;
+}
+
+/* FusionState.snn_trusted: agreeing kept checks (plus, with trust_unchecked, those not yet
+ * made). */
+static inline bool sf_trusted(int32_t checks, uint32_t agreements,
+                              const sf_fusion_config_t *cfg) {
+    if (cfg->trust_window == 0) return true;
+    int32_t agreeing = cfg->trust_unchecked ? cfg->trust_window - checks : 0;
+SF_POPCOUNT:
+    for (int32_t b = 0; b < 32; ++b) agreeing += (int32_t)((agreements >> b) & 1u);
+    return agreeing >= cfg->trust_min_agreements;
 }
 
 void spikefuse_fusion_step(sf_fusion_state_t *state, int32_t snn_found, double snn_x,
@@ -94,17 +107,27 @@ SF_CNN:
     const int32_t threshold = cfg->suspicion_threshold;
     const bool request = !anchor && st.suspicion <= threshold && threshold < suspicion;
 
-    /* 4. Output. */
-    bool consistent = false;
+    /* 4. SNN-trust check (a fresh CNN detection this step), then the output. */
+    const bool consistent = anchor && snn &&
+                            sf_within(snn_x, snn_y, ax, ay, cfg->anchor_radius_px);
+    int32_t checks = st.trust_checks;
+    uint32_t agreements = st.trust_agreements;
+    if (cfg->trust_window != 0 && anchor && n_cnn > 0 && cnn[n_cnn - 1].found) {
+        const uint32_t mask = cfg->trust_window >= 32 ? 0xffffffffu
+                                                      : ((1u << cfg->trust_window) - 1u);
+        agreements = ((agreements << 1) | (consistent ? 1u : 0u)) & mask;
+        checks = checks + 1 < cfg->trust_window ? checks + 1 : cfg->trust_window;
+    }
+    const bool trusted = sf_trusted(checks, agreements, cfg);
     int64_t anchor_t = st.anchor_t_us;
     bool keep_anchor = anchor;
     out->found = 0;
     out->x = nan;
     out->y = nan;
     out->source = SF_SOURCE_NONE;
+    out->snn_trusted = trusted ? 1 : 0;
     if (anchor) {
-        consistent = snn && sf_within(snn_x, snn_y, ax, ay, cfg->anchor_radius_px);
-        if (consistent) {
+        if (consistent && trusted) {
             out->found = 1;
             if (cfg->consistent_output_snn) {
                 out->x = snn_x;
@@ -120,13 +143,13 @@ SF_CNN:
                 ay = snn_y;
                 anchor_t = t_us;
             }
-        } else if (cfg->inconsistent_output_anchor) {
+        } else if (consistent || cfg->inconsistent_output_anchor) {
             out->found = 1;
             out->x = ax;
             out->y = ay;
             out->source = SF_SOURCE_ANCHOR;
         }
-    } else if (snn && suspicion > threshold) {
+    } else if (snn && suspicion > threshold && trusted) {
         out->found = 1;
         out->x = snn_x;
         out->y = snn_y;
@@ -146,4 +169,6 @@ SF_CNN:
     state->has_prev = snn ? 1 : 0;
     state->prev_x = snn ? snn_x : 0.0;
     state->prev_y = snn ? snn_y : 0.0;
+    state->trust_checks = checks;
+    state->trust_agreements = agreements;
 }

@@ -282,6 +282,9 @@ void run_fusion(Tokens &t, Report &rep) {
         cfg.miss_drops_anchor = (int32_t)t.integer();
         cfg.miss_resets_suspicion = (int32_t)t.integer();
         cfg.anchor_max_age_us = t.integer();
+        cfg.trust_window = (int32_t)t.integer();
+        cfg.trust_min_agreements = (int32_t)t.integer();
+        cfg.trust_unchecked = (int32_t)t.integer();
         sf_fusion_state_t state;
         sf_fusion_init(&state);
         for (long long k = 0; k < n_steps; ++k) {
@@ -313,7 +316,7 @@ void run_fusion(Tokens &t, Report &rep) {
             const long long w_found = t.integer();
             const double wx = t.real(), wy = t.real();
             const long long w_source = t.integer(), w_susp = t.integer(), w_req = t.integer(),
-                            w_cons = t.integer();
+                            w_cons = t.integer(), w_trusted = t.integer();
             t.expect("state");
             const long long s_susp = t.integer(), s_has_anchor = t.integer();
             const double s_ax = t.real(), s_ay = t.real();
@@ -321,6 +324,7 @@ void run_fusion(Tokens &t, Report &rep) {
             const double s_area = t.real();
             const long long s_has_prev = t.integer();
             const double s_px = t.real(), s_py = t.real();
+            const long long s_checks = t.integer(), s_agreements = t.integer();
 
             sf_fused_t out;
             spikefuse_fusion_step(&state, snn_found, sx, sy, (int64_t)t_us, &cfg, cnn,
@@ -328,12 +332,13 @@ void run_fusion(Tokens &t, Report &rep) {
             ++rep.checked;
             bool ok = out.found == w_found && out.source == w_source &&
                       out.suspicion == w_susp && out.request_cnn == w_req &&
-                      out.snn_consistent == w_cons;
+                      out.snn_consistent == w_cons && out.snn_trusted == w_trusted;
             if (ok && out.found)
                 ok = same_bits(out.x, wx) && same_bits(out.y, wy);
             ok = ok && state.suspicion == s_susp && state.has_anchor == s_has_anchor &&
                  state.anchor_t_us == s_at && same_bits(state.anchor_area_px2, s_area) &&
-                 state.has_prev == s_has_prev;
+                 state.has_prev == s_has_prev && state.trust_checks == s_checks &&
+                 (long long)state.trust_agreements == s_agreements;
             if (ok && state.has_anchor)
                 ok = same_bits(state.anchor_x, s_ax) && same_bits(state.anchor_y, s_ay);
             if (ok && state.has_prev)
@@ -341,13 +346,16 @@ void run_fusion(Tokens &t, Report &rep) {
             if (!ok) {
                 char buf[512];
                 snprintf(buf, sizeof buf,
-                         "out (found %d src %d susp %d req %d cons %d x %.17g y %.17g) expected "
-                         "(%lld %lld %lld %lld %lld %.17g %.17g); state anchor %d (%.17g, %.17g) "
-                         "t %lld expected %lld (%.17g, %.17g) t %lld",
+                         "out (found %d src %d susp %d req %d cons %d trusted %d x %.17g y %.17g) "
+                         "expected (%lld %lld %lld %lld %lld %lld %.17g %.17g); state anchor %d "
+                         "(%.17g, %.17g) t %lld trust %d/%u expected %lld (%.17g, %.17g) t %lld "
+                         "trust %lld/%lld",
                          out.found, out.source, out.suspicion, out.request_cnn,
-                         out.snn_consistent, out.x, out.y, w_found, w_source, w_susp, w_req,
-                         w_cons, wx, wy, state.has_anchor, state.anchor_x, state.anchor_y,
-                         (long long)state.anchor_t_us, s_has_anchor, s_ax, s_ay, s_at);
+                         out.snn_consistent, out.snn_trusted, out.x, out.y, w_found, w_source,
+                         w_susp, w_req, w_cons, w_trusted, wx, wy, state.has_anchor,
+                         state.anchor_x, state.anchor_y, (long long)state.anchor_t_us,
+                         state.trust_checks, state.trust_agreements, s_has_anchor, s_ax, s_ay,
+                         s_at, s_checks, s_agreements);
                 rep.fail(where, buf);
             }
         }
@@ -373,8 +381,11 @@ int main(int argc, char **argv) {
             magic += " " + t.word();
             if (magic == "spikefuse-golden-filter 1")
                 run_filter(t, rep);
-            else if (magic == "spikefuse-golden-fusion 1")
+            else if (magic == "spikefuse-golden-fusion 2")
                 run_fusion(t, rep);
+            else if (magic == "spikefuse-golden-fusion 1")
+                throw FormatError{std::string(argv[i]) + ": fusion vectors of format 1 (before "
+                                  "the SNN-trust check); regenerate them with this spikefuse"};
             else
                 throw FormatError{std::string(argv[i]) + ": not a spikefuse golden file"};
         }

@@ -6,8 +6,8 @@ the CNN engine picks (with ``--cnn-latency-ms``, or the detector's latency measu
 host), and Algorithm 2 (:func:`spikefuse.fusion.track.track_recording`). Prints a table of the
 three streams' metrics when there is ground truth (a recording's, or a video's labels:
 ``--labels`` or the drone-videos layout), writes a CSV of every output —
-``stream, t_us, found, x, y, latency_us, source, suspicion`` (µs, px; source and suspicion for
-the fused stream) — and an annotated video: events of the last frame interval over the dimmed
+``stream, t_us, found, x, y, latency_us, source, suspicion, snn_trusted`` (µs, px; the last
+three for the fused stream) — and an annotated video: events of the last frame interval over the dimmed
 frame, the SNN point (yellow), the CNN box (green), the fused point (red cross) and the
 suspicion trace. Existing outputs are refused unless ``--overwrite``.
 """
@@ -37,7 +37,8 @@ if TYPE_CHECKING:
 
 HELP = "localize with SNN, CNN and their fusion on one latency-true clock; table, CSV, video"
 
-CSV_COLUMNS = ("stream", "t_us", "found", "x", "y", "latency_us", "source", "suspicion")
+CSV_COLUMNS = ("stream", "t_us", "found", "x", "y", "latency_us", "source", "suspicion",
+               "snn_trusted")
 
 
 def turning_note(rec, min_rate_rad_s: float = 0.2) -> str | None:
@@ -91,6 +92,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--miss-resets-suspicion", action="store_true",
                         help="a CNN run that finds no drone sets the suspicion to 0 "
                              "(FusionConfig.miss_resets_suspicion; the real-video setting)")
+    parser.add_argument("--snn-trust", type=int, nargs=2, default=None,
+                        metavar=("CHECKS", "AGREEING"),
+                        help="the SNN-trust check: the SNN is the fused output only while at "
+                             "least AGREEING of the last CHECKS CNN detections agreed with it "
+                             "(FusionConfig.trust_window / trust_min_agreements; off by "
+                             "default)")
+    parser.add_argument("--snn-trust-unchecked", choices=("agree", "disagree"), default="agree",
+                        help="with --snn-trust: checks not yet made count as agreeing (the "
+                             "SNN is trusted until the CNN refutes it; default) or disagreeing")
     parser.add_argument("--follow-rotation", action="store_true",
                         help="the fused system moves the CNN's positions with the camera's "
                              "rotation since their frame, from the recording's gyro (a moving "
@@ -115,6 +125,15 @@ def fusion_config(args: argparse.Namespace) -> FusionConfig:
 
     kwargs = {k: getattr(args, k) for k in ("anchor_radius_px", "snn_radius_px")
               if getattr(args, k) is not None}
+    if args.snn_trust is not None:
+        checks, agreeing = args.snn_trust
+        if not 1 <= checks <= 32:
+            raise ValueError(f"--snn-trust CHECKS must be in 1..32; got {checks}")
+        if not 0 <= agreeing <= checks:
+            raise ValueError(f"--snn-trust AGREEING must be in 0..CHECKS ({checks}); got "
+                             f"{agreeing}")
+        kwargs.update(trust_window=checks, trust_min_agreements=agreeing,
+                      trust_unchecked=args.snn_trust_unchecked == "agree")
     return FusionConfig(**kwargs, miss_resets_suspicion=bool(args.miss_resets_suspicion))
 
 
@@ -231,9 +250,9 @@ def run(args: argparse.Namespace) -> int:
     if args.follow_rotation and src.suffix.lower() in VIDEO_SUFFIXES:
         raise ValueError(f"{src}: --follow-rotation needs a gyro and camera intrinsics; a "
                          "video has neither")
+    fusion = fusion_config(args)
     detector = FrameDetector.from_checkpoint(args.detector, args.score_threshold,
                                              threads=args.threads, verifier=args.verifier)
-    fusion = fusion_config(args)
     start = time.perf_counter()
     with _open_input(args) as rec:
         if rec.frames is None:
@@ -276,7 +295,8 @@ def run(args: argparse.Namespace) -> int:
                         table.writerow([name, int(a["t_us"][k]), int(a["found"][k]),
                                         f"{x:.2f}", f"{y:.2f}", int(a["latency_us"][k]),
                                         int(a["source"][k]) if fused else "",
-                                        int(a["suspicion"][k]) if fused else ""])
+                                        int(a["suspicion"][k]) if fused else "",
+                                        int(a["snn_trusted"][k]) if fused else ""])
             if tmp_video is not None:
                 fps = float((rec.provenance or {}).get("fps", 30.0) or 30.0)
                 writer = mp4_writer(tmp_video, fps, rec.sensor_size, video_path)

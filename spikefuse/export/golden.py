@@ -23,17 +23,18 @@ written as C99 hex floats (``float.hex()``; ``strtod`` reads them back bit for b
 ``x2``/``y2`` are twice the position (``first + last`` of the maximum bin: exact integers). The
 run-length encodings run over the ``H × W`` pixels in row-major order.
 
-**Fusion vectors** (``spikefuse-golden-fusion 1``)::
+**Fusion vectors** (``spikefuse-golden-fusion 2``)::
 
-    spikefuse-golden-fusion 1
+    spikefuse-golden-fusion 2
     sequences S
     sequence n_steps
     config snn_r anchor_r thr max with_anchor consistent_snn follows inconsistent_anchor
-           miss_drops max_age_us                             (max / max_age: −1 = None)
+           miss_drops miss_resets max_age_us trust_window trust_min trust_unchecked
+                                                             (max / max_age: −1 = None)
     step t_us snn_found snn_x snn_y n_cnn
     cnn frame_t available_t found x y has_box x0 y0 x1 y1 score   (×n_cnn)
-    out found x y source suspicion request consistent
-    state suspicion has_anchor ax ay anchor_t area has_prev px py
+    out found x y source suspicion request consistent trusted
+    state suspicion has_anchor ax ay anchor_t area has_prev px py trust_checks trust_agreements
 
 Expected outputs come from the Python implementations: :func:`~spikefuse.snn.reference.
 algorithm1` (unit kernels) or the float64 :class:`~spikefuse.snn.module.EgoMotionFilter` with
@@ -63,7 +64,7 @@ from spikefuse.snn.config import (
 from spikefuse.snn.reference import algorithm1, counts_from_events
 
 FILTER_MAGIC = "spikefuse-golden-filter 1"
-FUSION_MAGIC = "spikefuse-golden-fusion 1"
+FUSION_MAGIC = "spikefuse-golden-fusion 2"
 
 
 class GoldenEpoch(NamedTuple):
@@ -470,7 +471,8 @@ def fusion_config_line(config: FusionConfig) -> str:
         str(int(config.suspicion_with_anchor)), str(int(config.consistent_output == "snn")),
         str(int(config.anchor_follows_snn)), str(int(config.inconsistent_output == "anchor")),
         str(int(config.miss_drops_anchor)), str(int(config.miss_resets_suspicion)),
-        _opt(config.anchor_max_age_us)])
+        _opt(config.anchor_max_age_us), str(int(config.trust_window)),
+        str(int(config.trust_min_agreements)), str(int(config.trust_unchecked))])
 
 
 def _xy(p) -> str:
@@ -509,11 +511,13 @@ def write_fusion_vectors(path: str | os.PathLike,
                              + " ".join(_hex(b) for b in box) + f" {_hex(c.score)}")
             pos = out.position if out.found else None
             lines.append(f"out {int(out.found)} {_xy(pos)} {out.source} {out.suspicion} "
-                         f"{int(out.request_cnn)} {int(out.snn_consistent)}")
+                         f"{int(out.request_cnn)} {int(out.snn_consistent)} "
+                         f"{int(out.snn_trusted)}")
             lines.append(f"state {state.suspicion} {int(state.anchor is not None)} "
                          f"{_xy(state.anchor)} {int(state.anchor_t_us)} "
                          f"{_hex(state.anchor_area_px2)} {int(state.prev_snn is not None)} "
-                         f"{_xy(state.prev_snn)}")
+                         f"{_xy(state.prev_snn)} {state.trust_checks} "
+                         f"{state.trust_agreements}")
             sources[out.source] += 1
             requests += int(out.request_cnn)
             n += 1
@@ -529,7 +533,7 @@ def default_fusion_sequences(seed: int = 0, n_steps: int = 300,
                              ) -> list[tuple[FusionConfig, list[FusionStep]]]:
     """Random sequences under several :class:`FusionConfig` variants (default; pseudo-code
     output; no output when inconsistent; anchor ageing; no cap; misses keep the anchor;
-    suspicion frozen while anchored; misses reset the suspicion).
+    suspicion frozen while anchored; misses reset the suspicion; the SNN-trust check).
 
     Returns:
         ``(config, steps)`` pairs.
@@ -542,6 +546,10 @@ def default_fusion_sequences(seed: int = 0, n_steps: int = 300,
         FusionConfig(miss_drops_anchor=False, suspicion_with_anchor=False,
                      anchor_radius_px=45.5, suspicion_threshold=0, suspicion_max=3),
         FusionConfig(miss_resets_suspicion=True, suspicion_threshold=1, suspicion_max=4),
+        FusionConfig(trust_window=3, trust_min_agreements=2, anchor_radius_px=60.0,
+                     suspicion_threshold=1),
+        FusionConfig(trust_window=32, trust_min_agreements=9, trust_unchecked=False,
+                     anchor_radius_px=60.0, suspicion_threshold=1),
     ]
     return [(c, random_fusion_steps(n_steps, seed + i, sensor_size))
             for i, c in enumerate(configs)]

@@ -173,6 +173,8 @@ class OutputStream:
         latency_us: availability minus the time of the newest sensor data used, µs.
         source: fused only: :data:`~spikefuse.fusion.SOURCE_NONE`/``_SNN``/``_ANCHOR``.
         suspicion: fused only: the suspicion after each step.
+        snn_trusted: fused only: the SNN was trusted in each step
+            (:attr:`~spikefuse.fusion.FusionConfig.trust_window`; always without the check).
     """
 
     name: str
@@ -182,6 +184,7 @@ class OutputStream:
     latency_us: list[int] = field(default_factory=list)
     source: list[int] = field(default_factory=list)
     suspicion: list[int] = field(default_factory=list)
+    snn_trusted: list[bool] = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.t_us)
@@ -195,6 +198,7 @@ class OutputStream:
             "latency_us": np.asarray(self.latency_us, dtype=np.int64),
             "source": np.asarray(self.source, dtype=np.int8),
             "suspicion": np.asarray(self.suspicion, dtype=np.int64),
+            "snn_trusted": np.asarray(self.snn_trusted, dtype=bool),
         }
 
     def latest_at(self, t_us: int) -> int:
@@ -432,6 +436,7 @@ class FusionTimeline:
         fused.latency_us.append(f_t - min(out.data_t_us, e))
         fused.source.append(out.source)
         fused.suspicion.append(out.suspicion)
+        fused.snn_trusted.append(out.snn_trusted)
         if out.request_cnn and (self.schedule.trigger_on_suspicion
                                 or self.schedule.mode == "on_demand"):
             self._request_at = a

@@ -89,6 +89,19 @@ class FusionConfig:
             (the pseudo-code).
         anchor_max_age_us: drop an anchor not refreshed (by a CNN detection or, with
             ``anchor_follows_snn``, a consistent SNN output) for this long, µs; ``None``: never.
+        trust_window: the SNN-trust check (not in the paper; 0: off, Algorithm 2 as
+            published). Each step in which a fresh CNN detection arrived checks the SNN: it
+            agrees when its output of that step lies within ``anchor_radius_px`` of the
+            detection. The last ``trust_window`` checks are kept (at most 32).
+        trust_min_agreements: the SNN is trusted while at least this many of the kept checks
+            agree. An untrusted SNN still drives the suspicion and the on-demand trigger (so
+            the CNN keeps checking it), but is never the fused output and never moves the
+            anchor: a consistent SNN output is replaced by the anchor, and without an anchor
+            there is no output. The fused stream is then the CNN's, at the SNN's rate.
+        trust_unchecked: checks not yet made count as agreeing (``True``: a fresh tracker
+            trusts the SNN, which may then steer before any CNN result, the paper's case 1)
+            or as disagreeing (``False``: the SNN must first agree with the CNN
+            ``trust_min_agreements`` times).
 
     Raises:
         ValueError: for a non-positive radius, a negative threshold, a cap below the threshold,
@@ -106,6 +119,9 @@ class FusionConfig:
     miss_drops_anchor: bool = True
     miss_resets_suspicion: bool = False
     anchor_max_age_us: int | None = None
+    trust_window: int = 0
+    trust_min_agreements: int = 0
+    trust_unchecked: bool = True
 
     def __post_init__(self) -> None:
         for name in ("snn_radius_px", "anchor_radius_px"):
@@ -130,6 +146,13 @@ class FusionConfig:
                 is_real_number(self.anchor_max_age_us) and self.anchor_max_age_us > 0):
             raise ValueError(f"anchor_max_age_us must be > 0 or None; got "
                              f"{self.anchor_max_age_us!r}")
+        if not (is_whole_number(self.trust_window) and 0 <= self.trust_window <= 32):
+            raise ValueError(f"trust_window must be an integer in [0, 32] (0: no SNN-trust "
+                             f"check); got {self.trust_window!r}")
+        if not (is_whole_number(self.trust_min_agreements)
+                and 0 <= self.trust_min_agreements <= self.trust_window):
+            raise ValueError(f"trust_min_agreements must be an integer in [0, trust_window = "
+                             f"{self.trust_window}]; got {self.trust_min_agreements!r}")
 
 
 def is_real_number(v) -> bool:
@@ -181,6 +204,10 @@ class FusionState:
         anchor_area_px2: the box area of the CNN detection that set the anchor, px² (0 when
             there is no anchor or the detection had no box).
         prev_snn: the previous epoch's SNN position when it found activity, else ``None``.
+        trust_checks: the SNN-trust checks made so far, capped at the config's
+            ``trust_window``.
+        trust_agreements: the kept checks' outcomes, a bit mask, newest in bit 0 (1: the SNN
+            agreed with the CNN detection).
     """
 
     suspicion: int = 0
@@ -188,6 +215,17 @@ class FusionState:
     anchor_t_us: int = 0
     anchor_area_px2: float = 0.0
     prev_snn: tuple[float, float] | None = None
+    trust_checks: int = 0
+    trust_agreements: int = 0
+
+    def snn_trusted(self, config: FusionConfig) -> bool:
+        """Whether the SNN is trusted under ``config`` (always, with ``trust_window`` 0)."""
+        if config.trust_window == 0:
+            return True
+        agreeing = bin(self.trust_agreements).count("1")
+        if config.trust_unchecked:
+            agreeing += config.trust_window - self.trust_checks
+        return agreeing >= config.trust_min_agreements
 
 
 class FusedOutput(NamedTuple):
@@ -212,6 +250,7 @@ class FusedOutput(NamedTuple):
     request_cnn: bool
     snn_consistent: bool
     data_t_us: int = 0
+    snn_trusted: bool = True
 
 
 def within(a: tuple[float, float], b: tuple[float, float], radius_px: float) -> bool:
@@ -283,29 +322,38 @@ def fusion_step(
     threshold = int(config.suspicion_threshold)
     request = anchor is None and state.suspicion <= threshold < suspicion
 
-    consistent = False
     anchor_t = shown_t = state.anchor_t_us
     snn_t = int(t_us if data_t_us is None else data_t_us)
     nan = (float("nan"), float("nan"))
+    consistent = anchor is not None and snn is not None and \
+        within(snn, anchor, config.anchor_radius_px)
+    checks, agreements = state.trust_checks, state.trust_agreements
+    window = int(config.trust_window)
+    if window and anchor is not None and cnn_results and cnn_results[-1].found:
+        agreements = ((agreements << 1) | int(consistent)) & ((1 << window) - 1)
+        checks = min(checks + 1, window)
+    trusted = replace(state, trust_checks=checks, trust_agreements=agreements) \
+        .snn_trusted(config)
     if anchor is not None:
-        consistent = snn is not None and within(snn, anchor, config.anchor_radius_px)
-        if consistent:
+        if consistent and trusted:
             shows_snn = config.consistent_output == "snn"
             out = FusedOutput(True, snn if shows_snn else anchor,
                               SOURCE_SNN if shows_snn else SOURCE_ANCHOR,
-                              suspicion, request, True, snn_t if shows_snn else shown_t)
+                              suspicion, request, True, snn_t if shows_snn else shown_t, True)
             if config.anchor_follows_snn:
                 anchor, anchor_t = snn, snn_t
-        elif config.inconsistent_output == "anchor":
-            out = FusedOutput(True, anchor, SOURCE_ANCHOR, suspicion, request, False, shown_t)
+        elif consistent or config.inconsistent_output == "anchor":
+            out = FusedOutput(True, anchor, SOURCE_ANCHOR, suspicion, request, consistent,
+                              shown_t, trusted)
         else:
-            out = FusedOutput(False, nan, SOURCE_NONE, suspicion, request, False, snn_t)
-    elif snn is not None and suspicion > threshold:
-        out = FusedOutput(True, snn, SOURCE_SNN, suspicion, request, False, snn_t)
+            out = FusedOutput(False, nan, SOURCE_NONE, suspicion, request, False, snn_t, trusted)
+    elif snn is not None and suspicion > threshold and trusted:
+        out = FusedOutput(True, snn, SOURCE_SNN, suspicion, request, False, snn_t, True)
     else:
-        out = FusedOutput(False, nan, SOURCE_NONE, suspicion, request, False, snn_t)
+        out = FusedOutput(False, nan, SOURCE_NONE, suspicion, request, False, snn_t, trusted)
     new_state = FusionState(suspicion=suspicion, anchor=anchor, anchor_t_us=anchor_t,
-                            anchor_area_px2=state.anchor_area_px2, prev_snn=snn)
+                            anchor_area_px2=state.anchor_area_px2, prev_snn=snn,
+                            trust_checks=checks, trust_agreements=agreements)
     return new_state, out
 
 

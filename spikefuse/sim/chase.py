@@ -67,7 +67,10 @@ class ChaseConfig:
             adaptive schedule with the on-demand trigger).
         fusion: Algorithm 2's settings; default 40 px radii (below the 50 px accuracy radius:
             the simulated SNN is less accurate than that, see
-            :class:`~spikefuse.fusion.FusionConfig`).
+            :class:`~spikefuse.fusion.FusionConfig`) and the SNN-trust check on (the SNN
+            steers only while at least 2 of the last 4 CNN detections agreed with it: the
+            dense-forest SNN is rarely right, and without the check its outputs lost the prey;
+            README).
         follow_rotation: the fusion moves the CNN's positions (and its held anchor) with the
             predator's rotation since the frame was captured, from the gyro
             (:class:`~spikefuse.fusion.FusionTimeline`'s ``intrinsics``); the CNN-only stream
@@ -89,7 +92,8 @@ class ChaseConfig:
     snn_latency_ms: float | None = None
     schedule: CnnSchedule | None = None
     fusion: FusionConfig = field(
-        default_factory=lambda: FusionConfig(snn_radius_px=40.0, anchor_radius_px=40.0))
+        default_factory=lambda: FusionConfig(snn_radius_px=40.0, anchor_radius_px=40.0,
+                                             trust_window=4, trust_min_agreements=2))
     follow_rotation: bool = True
     seed: int = 0
 

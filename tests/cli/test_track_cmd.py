@@ -68,6 +68,8 @@ def test_track_video_writes_three_streams(tmp_path, labelled_video, checkpoint, 
     assert all(int(r["latency_us"]) >= 40_000 for r in by["cnn"])
     assert all(int(r["latency_us"]) == 500 for r in by["snn"])
     assert {r["source"] for r in by["fused"]} <= {"0", "1", "2"}
+    assert {r["snn_trusted"] for r in by["fused"]} == {"1"}  # no trust check by default
+    assert {r["snn_trusted"] for r in by["snn"] + by["cnn"]} == {""}
     cap = cv2.VideoCapture(str(video))
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) >= N - 2
     cap.release()
@@ -88,6 +90,13 @@ def test_fusion_settings_from_the_command_line():
     got = track_cmd.fusion_config(parser.parse_args(
         ["x.mp4", "--miss-resets-suspicion", "--anchor-radius-px", "40"]))
     assert got == FusionConfig(anchor_radius_px=40.0, miss_resets_suspicion=True)
+    got = track_cmd.fusion_config(parser.parse_args(
+        ["x.mp4", "--snn-trust", "4", "2", "--snn-trust-unchecked", "disagree"]))
+    assert got == FusionConfig(trust_window=4, trust_min_agreements=2, trust_unchecked=False)
+    for bad, match in ((["40", "2"], "CHECKS must be in 1..32"),
+                       (["4", "5"], r"AGREEING must be in 0..CHECKS \(4\)")):
+        with pytest.raises(ValueError, match=match):
+            track_cmd.fusion_config(parser.parse_args(["x.mp4", "--snn-trust", *bad]))
 
 
 def test_track_refuses_bad_options(tmp_path, labelled_video, checkpoint, capsys):

@@ -15,6 +15,10 @@ def chase_script():
     return load_script("eval/chase.py")
 
 
+PRE_TRUST = ["trust_window=0", "trust_min_agreements=0"]
+"""``--fusion`` items for the chase's fusion before the SNN-trust check."""
+
+
 def test_tiny_protocol_runs_and_resumes(tmp_path, chase_script, capsys):
     args = ["--out", str(tmp_path), "--worlds", "sparse-forest", "--trajectories", "straight",
             "--seeds", "0", "--seconds", "0.3", "--size", "96x72", "--oracle",
@@ -61,9 +65,10 @@ def test_miss_reset_is_recorded_and_old_folders_resume(tmp_path, chase_script, c
     # a folder written before the option existed holds chases without the reset
     other = tmp_path / "old"
     other.mkdir()
-    old = {k: v for k, v in settings.items() if k != "miss_resets_suspicion"}
+    old = {k: v for k, v in settings.items() if k not in ("miss_resets_suspicion",
+                                                          "fusion_config")}
     (other / "settings.json").write_text(json.dumps(old))
-    old_args = [*args[2:], "--out", str(other)]
+    old_args = [*args[2:], "--out", str(other), "--fusion", *PRE_TRUST]
     capsys.readouterr()
     assert chase_script.main(old_args) == 0
     assert "1 chases to run" in capsys.readouterr().out
@@ -125,9 +130,36 @@ def test_follow_rotation_is_recorded_and_old_folders_resume_without_it(tmp_path,
     old = tmp_path / "old"
     old.mkdir()
     (old / "settings.json").write_text(json.dumps(
-        {k: v for k, v in settings.items() if k != "follow_rotation"}))
+        {k: v for k, v in settings.items() if k not in ("follow_rotation", "fusion_config")}))
     capsys.readouterr()
-    assert chase_script.main(["--out", str(old), *args, "--no-follow-rotation"]) == 0
+    assert chase_script.main(["--out", str(old), *args, "--no-follow-rotation",
+                              "--fusion", *PRE_TRUST]) == 0
     assert "1 chases to run" in capsys.readouterr().out
     with pytest.raises(ValueError, match="follow_rotation"):
+        chase_script.main(["--out", str(old), *args, "--fusion", *PRE_TRUST])
+
+
+def test_fusion_settings_are_recorded_whole_and_old_folders_ran_without_the_trust_check(
+        tmp_path, chase_script, capsys):
+    args = ["--worlds", "sparse-forest", "--trajectories", "straight", "--seeds", "0",
+            "--seconds", "0.2", "--size", "96x72", "--oracle", "--cnn-latency-ms", "30",
+            "--modes", "fused"]
+    assert chase_script.main(["--out", str(tmp_path / "new"), *args]) == 0
+    settings = json.loads((tmp_path / "new" / "settings.json").read_text())
+    assert settings["fusion"] == {}
+    assert settings["fusion_config"]["trust_window"] == 4
+    assert settings["fusion_config"]["trust_min_agreements"] == 2
+    assert settings["fusion_config"]["anchor_radius_px"] == 40.0
+    # the same settings spelled out are the same protocol
+    capsys.readouterr()
+    assert chase_script.main(["--out", str(tmp_path / "new"), *args, "--fusion",
+                              "trust_window=4", "trust_min_agreements=2"]) == 0
+    assert "0 chases to run" in capsys.readouterr().out
+    # a folder written before the check existed ran without it: resumed only without it
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "settings.json").write_text(json.dumps(
+        {k: v for k, v in settings.items() if k != "fusion_config"}))
+    with pytest.raises(ValueError, match="fusion_config"):
         chase_script.main(["--out", str(old), *args])
+    assert chase_script.main(["--out", str(old), *args, "--fusion", *PRE_TRUST]) == 0

@@ -59,7 +59,7 @@ def test_hard_coded_bit_exact_on_random_synthetic_and_sim(hard_coded):
     assert s["golden_sim.txt"]["events"] > 5000 and s["golden_sim.txt"]["with_depth"] == 8
     assert len(s["golden_random.txt"]["kv_bins"]) >= 6
     assert n >= 3 * 8 * 48 * 64
-    assert "1500 steps" in proc.stdout  # the default fusion sequences
+    assert "2100 steps" in proc.stdout  # the default fusion sequences
 
 
 def test_quantized_learned_bit_exact(gxx, tmp_path):
@@ -167,7 +167,7 @@ def test_hand_fusion_sequence_python_and_csim(gxx, hard_coded, tmp_path):
     ex, binary, _ = hard_coded
     path = tmp_path / "golden_fusion_hand.txt"
     summary = write_fusion_vectors(path, [(cfg, steps)] + default_fusion_sequences(7, 200))
-    assert summary["steps"] == len(steps) + 5 * 200
+    assert summary["steps"] == len(steps) + 7 * 200
     proc = run_csim(binary, [path])
     _passed(proc)
     # a wrong expectation is caught
@@ -177,6 +177,52 @@ def test_hand_fusion_sequence_python_and_csim(gxx, hard_coded, tmp_path):
     path.write_text(text)
     proc = run_csim(binary, [path])
     assert proc.returncode == 1 and "MISMATCH" in proc.stdout
+
+
+def trust_sequence():
+    """A hand-built run of the SNN-trust check (radii 10 px, threshold 0, trusted while at
+    least 1 of the last 2 checks agreed)."""
+    cfg = FusionConfig(snn_radius_px=10.0, anchor_radius_px=10.0, suspicion_threshold=0,
+                       suspicion_max=4, trust_window=2, trust_min_agreements=1)
+    steps = [
+        FusionStep(True, (100.0, 100.0), 10, (_hit(101.0, 100.0, 5),)),  # 0: agrees: trusted,
+        #    the SNN output, the anchor follows
+        FusionStep(True, (200.0, 200.0), 20, (_hit(150.0, 150.0, 15),)),  # 1: disagrees: 1 of
+        #    2 still agree: trusted; inconsistent, so the anchor is the output
+        FusionStep(True, (300.0, 300.0), 30, (_hit(250.0, 250.0, 25),)),  # 2: 0 of 2: untrusted
+        FusionStep(True, (251.0, 250.0), 40),  # 3: consistent but untrusted: the anchor, kept
+        FusionStep(True, (252.0, 250.0), 50, (CnnResult(45, 50, False),)),  # 4: a miss drops
+        #    the anchor; suspicion 1 > 0 and CNN requested, but untrusted: no output
+        FusionStep(True, (253.0, 250.0), 60, (_hit(254.0, 250.0, 55),)),  # 5: agrees: trusted
+    ]
+    return cfg, steps
+
+
+def test_trust_sequence_python_and_csim(gxx, hard_coded, tmp_path):
+    cfg, steps = trust_sequence()
+    state, outs = FusionState(), []
+    for st in steps:
+        state, out = fusion_step(state, *st[:3], cfg, st.cnn_results)
+        outs.append((out, state))
+    n, sn, an = SOURCE_NONE, SOURCE_SNN, SOURCE_ANCHOR
+    assert [o.source for o, _ in outs] == [sn, an, an, an, n, sn]
+    assert [o.snn_trusted for o, _ in outs] == [True, True, False, False, False, True]
+    assert [(s.trust_checks, s.trust_agreements) for _, s in outs] == [
+        (1, 0b1), (2, 0b10), (2, 0b00), (2, 0b00), (2, 0b00), (2, 0b01)]
+    assert outs[3][0].snn_consistent and outs[3][0].position == (250.0, 250.0)
+    assert outs[3][1].anchor == (250.0, 250.0)  # not moved by the untrusted SNN
+    assert outs[4][0].request_cnn and outs[4][0].suspicion == 1 and not outs[4][0].found
+    assert outs[5][0].position == (253.0, 250.0) and outs[5][1].anchor == (253.0, 250.0)
+    _, binary, _ = hard_coded
+    path = tmp_path / "golden_fusion_trust.txt"
+    write_fusion_vectors(path, [(cfg, steps)])
+    _passed(run_csim(binary, [path]))
+    # a format-1 file is named as such
+    old = tmp_path / "golden_fusion_v1.txt"
+    old.write_text(path.read_text().replace("spikefuse-golden-fusion 2",
+                                            "spikefuse-golden-fusion 1", 1))
+    proc = run_csim(binary, [old])
+    assert proc.returncode == 2 and "format 1" in proc.stderr
 
 
 def test_make_csim_on_the_shipped_small_generation(gxx, tmp_path):

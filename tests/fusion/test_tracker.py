@@ -166,6 +166,11 @@ def test_step_is_pure_and_tracker_pickles():
     ({"consistent_output": "cnn"}, "consistent_output"),
     ({"inconsistent_output": "snn"}, "inconsistent_output"),
     ({"anchor_max_age_us": 0}, "anchor_max_age_us"),
+    ({"trust_window": 33}, "trust_window"),
+    ({"trust_window": -1}, "trust_window"),
+    ({"trust_window": 2.5}, "trust_window"),
+    ({"trust_window": 3, "trust_min_agreements": 4}, "trust_min_agreements"),
+    ({"trust_min_agreements": 1}, "trust_min_agreements"),  # no window
 ])
 def test_config_rejects_bad_settings(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -181,3 +186,82 @@ def test_config_and_step_refuse_non_numbers():
     with pytest.raises(ValueError, match="non-finite position"):
         FusionTracker().step(True, (math.nan, 3.0), 0)
     assert not FusionTracker().step(False, (math.nan, math.nan), 0).found  # not found: ignored
+
+
+def _random_run(config: FusionConfig, seed: int, n: int = 400) -> list:
+    """Fused outputs of a seeded random run: an SNN that is right or far off, CNN hits and misses."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    tr, outs = FusionTracker(config), []
+    target = np.array([160.0, 120.0])
+    for k in range(n):
+        target = np.clip(target + rng.normal(0, 3, 2), 0, [319, 239])
+        right = rng.random() < 0.3
+        snn = target + rng.normal(0, 4, 2) if right else rng.uniform([0, 0], [320, 240])
+        cnn = []
+        if k % 20 == 0:
+            cnn = [_hit(*target, t=k) if rng.random() < 0.9 else CnnResult(k, k, False)]
+        outs.append(tr.step(bool(rng.random() < 0.9), (float(snn[0]), float(snn[1])), k, cnn))
+    return outs
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_trust_check_that_always_trusts_is_algorithm_2(seed):
+    off = _random_run(FusionConfig(snn_radius_px=40.0, anchor_radius_px=40.0), seed)
+    always = _random_run(FusionConfig(snn_radius_px=40.0, anchor_radius_px=40.0,
+                                      trust_window=5, trust_min_agreements=0), seed)
+    assert [repr(o[:7]) for o in off] == [repr(o[:7]) for o in always]
+    assert all(o.snn_trusted for o in off + always)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_untrusted_snn_is_never_the_output(seed):
+    cfg = FusionConfig(snn_radius_px=40.0, anchor_radius_px=40.0, trust_window=4,
+                       trust_min_agreements=3)
+    outs = _random_run(cfg, seed)
+    assert any(not o.snn_trusted for o in outs) and any(o.snn_trusted for o in outs)
+    assert all(o.source != SOURCE_SNN for o in outs if not o.snn_trusted)
+    # and the SNN is the output less often than without the check
+    cfg_off = FusionConfig(snn_radius_px=40.0, anchor_radius_px=40.0)
+    off = _random_run(cfg_off, seed)
+    assert sum(o.source == SOURCE_SNN for o in outs) < sum(o.source == SOURCE_SNN for o in off)
+
+
+def test_trust_counts_only_fresh_detections():
+    cfg = FusionConfig(anchor_radius_px=10.0, trust_window=3, trust_min_agreements=3)
+    s = FusionState()
+    s, out = fusion_step(s, True, (0.0, 0.0), 1, cfg, (_hit(50.0, 50.0),))
+    assert (s.trust_checks, s.trust_agreements) == (1, 0) and not out.snn_trusted
+    s, out = fusion_step(s, True, (50.0, 50.0), 2, cfg)  # no CNN result: no check
+    assert (s.trust_checks, s.trust_agreements) == (1, 0) and out.source == SOURCE_ANCHOR
+    s, out = fusion_step(s, True, (50.0, 50.0), 3, cfg, (MISS,))  # a miss is no check
+    assert (s.trust_checks, s.trust_agreements) == (1, 0) and not out.found
+    s, out = fusion_step(s, True, (50.0, 50.0), 4, cfg, (MISS, _hit(51.0, 50.0)))
+    assert (s.trust_checks, s.trust_agreements) == (2, 0b01)
+    s, out = fusion_step(s, True, (51.0, 50.0), 5, cfg, (_hit(51.0, 51.0), _hit(90.0, 90.0)))
+    assert (s.trust_checks, s.trust_agreements) == (3, 0b010)  # one check: the latest result
+    s, _ = fusion_step(s, True, (90.0, 90.0), 6, cfg, (_hit(90.0, 91.0),))
+    s, out = fusion_step(s, True, (90.0, 90.0), 7, cfg, (_hit(90.0, 91.0),))
+    assert (s.trust_checks, s.trust_agreements) == (3, 0b011) and not out.snn_trusted
+    s, out = fusion_step(s, True, (90.0, 90.0), 8, cfg, (_hit(90.0, 91.0),))
+    assert (s.trust_checks, s.trust_agreements) == (3, 0b111) and out.snn_trusted
+    assert out.source == SOURCE_SNN
+
+
+def test_unchecked_trust_setting_decides_the_cold_start():
+    """With ``trust_unchecked=False`` the SNN is not the output until the CNN confirmed it."""
+    base = dict(snn_radius_px=10.0, anchor_radius_px=10.0, suspicion_threshold=1,
+                trust_window=2, trust_min_agreements=1)
+    walk = [(True, (100.0 + k, 50.0), k) for k in range(4)]
+    for unchecked, sources in ((True, [SOURCE_NONE, SOURCE_NONE, SOURCE_SNN, SOURCE_SNN]),
+                               (False, [SOURCE_NONE] * 4)):
+        tr = FusionTracker(FusionConfig(**base, trust_unchecked=unchecked))
+        assert [tr.step(*w).source for w in walk] == sources
+    tr = FusionTracker(FusionConfig(**base, trust_unchecked=False))
+    for w in walk:
+        tr.step(*w)
+    out = tr.step(True, (104.0, 50.0), 4, (_hit(105.0, 50.0),))  # the CNN agrees once
+    assert out.snn_trusted and out.source == SOURCE_SNN
+    tr.step(True, (105.0, 50.0), 5, (MISS,))  # the anchor goes; trust stays (1 of 1)
+    assert tr.step(True, (106.0, 50.0), 6).source == SOURCE_SNN
