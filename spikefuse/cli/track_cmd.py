@@ -7,8 +7,8 @@ host), and Algorithm 2 (:func:`spikefuse.fusion.track.track_recording`). Prints 
 three streams' metrics when there is ground truth (a recording's, or a video's labels:
 ``--labels`` or the drone-videos layout), writes a CSV of every output —
 ``stream, t_us, found, x, y, latency_us, source, suspicion, snn_trusted`` (µs, px; the last
-three for the fused stream) — and an annotated video: events of the last frame interval over the dimmed
-frame, the SNN point (yellow), the CNN box (green), the fused point (red cross) and the
+three for the fused stream) — and an annotated video: events of the last frame interval over
+the dimmed frame, the SNN point (yellow), the CNN box (green), the fused point (red cross) and the
 suspicion trace. Existing outputs are refused unless ``--overwrite``.
 """
 

@@ -240,3 +240,21 @@ def test_following_the_rotation_needs_the_gyro():
         late.step(3000, False, (0.0, 0.0), omega_cam_rad_s=(0.0, 0.0, 0.0))
     late.step(6000, False, (0.0, 0.0), omega_cam_rad_s=(0.0, 0.0, 0.0))
     assert len(late.streams["snn"]) == 1
+
+
+def test_snn_trusted_stream_records_the_trust_check():
+    """An SNN 200 px off the CNN's detections loses the trust after two checks; the fused stream
+    is then the CNN's anchor, and its ``snn_trusted`` says so."""
+    n = 40
+    ends = np.arange(1, n + 1) * 1000
+    pos = np.tile([300.0, 300.0], (n, 1))
+    fusion = FusionConfig(snn_radius_px=10.0, anchor_radius_px=10.0, suspicion_threshold=1,
+                          trust_window=2, trust_min_agreements=1)
+    tl = run_timeline(ends, np.ones(n, bool), pos, [0], lambda i: HIT, cnn_latency_us=2500,
+                      fusion=fusion, schedule=CnnSchedule(mode="max_rate"), start_us=0)
+    fused = tl.streams["fused"].arrays()
+    assert fused["snn_trusted"].shape == (n,)
+    # checks at 2500 and 5000 µs (epochs ending 3000, 5000): both disagree
+    assert fused["snn_trusted"][:4].all() and not fused["snn_trusted"][4:].any()
+    assert (fused["source"][2:] == SOURCE_ANCHOR).all()  # the SNN is never consistent
+    assert np.allclose(fused["position"][4:], [100.0, 100.0])

@@ -189,7 +189,7 @@ def test_config_and_step_refuse_non_numbers():
 
 
 def _random_run(config: FusionConfig, seed: int, n: int = 400) -> list:
-    """Fused outputs of a seeded random run: an SNN that is right or far off, CNN hits and misses."""
+    """Fused outputs of a seeded random run: an SNN right or far off, CNN hits and misses."""
     import numpy as np
 
     rng = np.random.default_rng(seed)
