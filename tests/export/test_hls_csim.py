@@ -145,12 +145,18 @@ def hand_sequence():
     return cfg, steps
 
 
-def test_hand_fusion_sequence_python_and_csim(gxx, hard_coded, tmp_path):
-    cfg, steps = hand_sequence()
+def replay(cfg, steps):
+    """``(output, state)`` after each step, from the initial state."""
     state, outs = FusionState(), []
     for st in steps:
         state, out = fusion_step(state, *st[:3], cfg, st.cnn_results)
         outs.append((out, state))
+    return outs
+
+
+def test_hand_fusion_sequence_python_and_csim(gxx, hard_coded, tmp_path):
+    cfg, steps = hand_sequence()
+    outs = replay(cfg, steps)
     # hand-computed expectations
     n, sn, an = SOURCE_NONE, SOURCE_SNN, SOURCE_ANCHOR
     assert [o.suspicion for o, _ in outs] == [0, 1, 2, 3, 4, 4, 3, 2, 1, 0, 0, 1, 2, 3]
@@ -200,10 +206,7 @@ def trust_sequence():
 
 def test_trust_sequence_python_and_csim(gxx, hard_coded, tmp_path):
     cfg, steps = trust_sequence()
-    state, outs = FusionState(), []
-    for st in steps:
-        state, out = fusion_step(state, *st[:3], cfg, st.cnn_results)
-        outs.append((out, state))
+    outs = replay(cfg, steps)
     n, sn, an = SOURCE_NONE, SOURCE_SNN, SOURCE_ANCHOR
     assert [o.source for o, _ in outs] == [sn, an, an, an, n, sn]
     assert [o.snn_trusted for o, _ in outs] == [True, True, False, False, False, True]
