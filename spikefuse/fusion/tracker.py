@@ -30,6 +30,11 @@ One step, in this order:
    - Without an anchor: the SNN position is the fused output when the suspicion exceeds
      ``suspicion_threshold`` (strictly) and the SNN found activity this epoch.
 
+   With the SNN-trust check (``trust_window`` > 0, not in the paper), a step in which a fresh
+   CNN detection arrived first records whether the SNN output agrees with it (within
+   ``anchor_radius_px``); while the SNN is not trusted it is never the output and never moves
+   the anchor (see :class:`FusionConfig`).
+
 5. **CNN request.** ``request_cnn`` is true when the suspicion has just crossed the threshold
    (was ≤, now >) and there is no anchor — the on-demand trigger that a scheduler may honour.
 
