@@ -42,7 +42,6 @@ class LocalizationScore:
     radius_px: float
 
 
-
 def as_positions(position) -> np.ndarray:
     """``(N, 2)`` float64 ``(x, y)`` px positions (an empty input is ``(0, 2)``).
 
@@ -55,6 +54,7 @@ def as_positions(position) -> np.ndarray:
     if pos.ndim != 2 or pos.shape[1] != 2:
         raise ValueError(f"positions must be (N, 2) (x, y) px; got shape {pos.shape}")
     return pos
+
 
 def score_outputs(
     t_us: np.ndarray,

@@ -20,6 +20,22 @@ from bisect import bisect_right
 import numpy as np
 
 
+def as_angular_velocity(omega_rad_s, what: str = "the angular velocity") -> np.ndarray:
+    """``omega`` as float64 ``(3,)`` rad/s (camera frame).
+
+    Raises:
+        ValueError: ``<what> must be three finite numbers …`` for anything else.
+    """
+    try:
+        w = np.asarray(omega_rad_s, dtype=np.float64)
+    except (TypeError, ValueError):
+        w = None
+    if w is None or w.shape != (3,) or not np.all(np.isfinite(w)):
+        raise ValueError(f"{what} must be three finite numbers (rad/s, camera frame); got "
+                         f"{omega_rad_s!r}")
+    return w
+
+
 def rotation_from_vector(rotvec: np.ndarray | tuple[float, float, float]) -> np.ndarray:
     """Rodrigues' formula: the rotation matrix of a rotation vector (axis · angle, rad).
 
@@ -82,10 +98,7 @@ class RotationHistory:
                 numbers.
         """
         t = int(t_us)
-        w = np.asarray(omega_rad_s, dtype=np.float64)
-        if w.shape != (3,) or not np.all(np.isfinite(w)):
-            raise ValueError(f"the angular velocity must be three finite numbers (rad/s, "
-                             f"camera frame); got {omega_rad_s!r}")
+        w = as_angular_velocity(omega_rad_s)
         if t < self.t_us[-1]:
             raise ValueError(f"rotation times must not decrease; got {t} after {self.t_us[-1]}")
         dt = (t - self.t_us[-1]) * 1e-6
@@ -106,4 +119,4 @@ class RotationHistory:
         return self.at(t0_us).T @ self.at(t1_us)
 
 
-__all__ = ["RotationHistory", "rotate_pixel", "rotation_from_vector"]
+__all__ = ["RotationHistory", "as_angular_velocity", "rotate_pixel", "rotation_from_vector"]

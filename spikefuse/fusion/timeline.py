@@ -38,7 +38,7 @@ from typing import Any, Literal, NamedTuple, Protocol
 import numpy as np
 
 from spikefuse.events.types import DEFAULT_EPOCH_US
-from spikefuse.fusion.ego import RotationHistory, rotate_pixel
+from spikefuse.fusion.ego import RotationHistory, as_angular_velocity, rotate_pixel
 from spikefuse.fusion.tracker import (
     CnnResult,
     FusionConfig,
@@ -322,10 +322,10 @@ class FusionTimeline:
                                      anchor_area_px2=0.0 if anchor is None else st.anchor_area_px2)
         moved = []
         for r in results:
-            p = self._rotated(r.position, r.frame_t_us, e) if r.found else r.position
-            if p is None:  # turned more than 90° since the frame: it cannot be placed now
-                continue
             if r.found:
+                p = self._rotated(r.position, r.frame_t_us, e)
+                if p is None:  # turned more than 90° since the frame: it cannot be placed now
+                    continue
                 dx, dy = p[0] - r.position[0], p[1] - r.position[1]
                 box = None if r.box is None else (r.box[0] + dx, r.box[1] + dy,
                                                   r.box[2] + dx, r.box[3] + dy)
@@ -400,11 +400,9 @@ class FusionTimeline:
         if self._last_epoch_end is not None and e <= self._last_epoch_end:
             raise ValueError(f"epoch ends must increase; got {e} after {self._last_epoch_end}")
         if self._rotation is not None:
-            w = None if omega_cam_rad_s is None else np.asarray(omega_cam_rad_s, dtype=float)
-            if w is None or w.shape != (3,) or not np.all(np.isfinite(w)):
-                raise ValueError("this timeline follows the camera's rotation (intrinsics "
-                                 "given): step() needs omega_cam_rad_s, the gyro's angular "
-                                 f"velocity as three finite rad/s; got {omega_cam_rad_s!r}")
+            omega_cam_rad_s = as_angular_velocity(
+                omega_cam_rad_s, "this timeline follows the camera's rotation (intrinsics "
+                "given): step()'s omega_cam_rad_s, the gyro's angular velocity,")
             if e < self._rotation.t_us[-1]:
                 raise ValueError(f"epoch end {e} µs is before the clock's start "
                                  f"{self._rotation.t_us[-1]} µs")

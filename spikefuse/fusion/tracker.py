@@ -224,13 +224,19 @@ class FusionState:
     trust_agreements: int = 0
 
     def snn_trusted(self, config: FusionConfig) -> bool:
-        """Whether the SNN is trusted under ``config`` (always, with ``trust_window`` 0)."""
-        if config.trust_window == 0:
-            return True
-        agreeing = bin(self.trust_agreements).count("1")
-        if config.trust_unchecked:
-            agreeing += config.trust_window - self.trust_checks
-        return agreeing >= config.trust_min_agreements
+        """Whether the SNN is trusted under ``config`` (:func:`snn_trusted`)."""
+        return snn_trusted(self.trust_checks, self.trust_agreements, config)
+
+
+def snn_trusted(trust_checks: int, trust_agreements: int, config: FusionConfig) -> bool:
+    """Whether the SNN is trusted after ``trust_checks`` checks with outcomes
+    ``trust_agreements`` (see :class:`FusionState`); always with ``trust_window`` 0."""
+    if config.trust_window == 0:
+        return True
+    agreeing = bin(trust_agreements).count("1")
+    if config.trust_unchecked:
+        agreeing += config.trust_window - trust_checks
+    return agreeing >= config.trust_min_agreements
 
 
 class FusedOutput(NamedTuple):
@@ -337,8 +343,7 @@ def fusion_step(
     if window and anchor is not None and cnn_results and cnn_results[-1].found:
         agreements = ((agreements << 1) | int(consistent)) & ((1 << window) - 1)
         checks = min(checks + 1, window)
-    trusted = replace(state, trust_checks=checks, trust_agreements=agreements) \
-        .snn_trusted(config)
+    trusted = snn_trusted(checks, agreements, config)
     if anchor is not None:
         if consistent and trusted:
             shows_snn = config.consistent_output == "snn"
@@ -396,4 +401,4 @@ class FusionTracker:
 
 __all__ = ["SOURCE_ANCHOR", "SOURCE_NAMES", "SOURCE_NONE", "SOURCE_SNN", "CnnResult",
            "FusedOutput", "FusionConfig", "FusionState", "FusionTracker", "apply_cnn_result",
-           "fusion_step", "within"]
+           "fusion_step", "snn_trusted", "within"]

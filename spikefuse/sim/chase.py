@@ -248,8 +248,8 @@ class ChaseController:
         return obs.predator.angular_velocity_camera() if obs.gyro is None else \
             np.asarray(obs.gyro, dtype=np.float64)
 
-    def _self_velocity(self, obs: Observation) -> tuple[float, float]:
-        w = self._gyro(obs)
+    def _self_velocity(self, w: np.ndarray) -> tuple[float, float]:
+        """The filter's self-velocity (px/s) from the gyro reading ``w`` (rad/s)."""
         v = np.array([self.fx * abs(float(w[1])), self.fy * abs(float(w[0]))])
         n = self.config.velocity_noise_percent
         if n > 0:
@@ -281,14 +281,15 @@ class ChaseController:
         if obs.events is not None and len(obs.events):
             self.filter.push(obs.events)
         if self.last_tick_us is not None:
-            v_h, v_v = self._self_velocity(obs)
+            gyro = self._gyro(obs)
+            v_h, v_v = self._self_velocity(gyro)
             depth = None if obs.depth is None else np.asarray(obs.depth, dtype=np.float64)
             out = self.filter.end_epoch(v_h, v_v, depth)
             # the state at a tick carries the rates held since the previous tick (the sim
             # applies this tick's command afterwards): the reading now is the epoch's rate
             self.timeline.step(t_us, bool(out.found),
                                (float(out.position[0]), float(out.position[1])),
-                               omega_cam_rad_s=self._gyro(obs))
+                               omega_cam_rad_s=gyro)
         self.last_tick_us = t_us
         self.predator_path.append((t_us, np.array(obs.predator.position, dtype=float),
                                    float(obs.predator.yaw_rad), float(obs.predator.pitch_rad)))
