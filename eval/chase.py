@@ -11,9 +11,9 @@ Every run is a closed-loop chase (:func:`spikefuse.sim.chase.run_chase`). Rows g
 (per world and mode: time in view, escapes, accuracy, tracking accuracy, throughput, latency),
 ``paths_<world>.png`` (Fig. 6-like: top-view paths per mode and the distance against time, one
 trajectory and seed) and ``accuracy_latency.png`` (Fig. 7-like, every run) are written.
-``--jobs`` runs chases in parallel processes (each with one torch thread). The CNN is the shipped detector alone
-(``--verifier none``, the default here): with its verifier, trained on real videos, the
-CNN-only chases kept the prey in view less in the dense forest (README).
+``--jobs`` runs chases in parallel processes (each with one torch thread). The CNN is the
+shipped detector alone (``--verifier none``, the default here): with its verifier, trained on
+real videos, the CNN-only chases kept the prey in view less in the dense forest (README).
 """
 
 from __future__ import annotations
