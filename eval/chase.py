@@ -8,7 +8,8 @@
 
 Every run is a closed-loop chase (:func:`spikefuse.sim.chase.run_chase`). Rows go to
 ``results.csv`` as they finish (a rerun skips the runs already there); then ``summary.md``
-(per world and mode: time in view, escapes, accuracy, tracking accuracy, throughput, latency),
+(per world and mode: time in view, escapes, accuracy, tracking accuracy, throughput, latency;
+with both modes, fused against CNN-only run by run: longer / shorter / equal, sign test),
 ``paths_<world>.png`` (Fig. 6-like: top-view paths per mode and the distance against time, one
 trajectory and seed) and ``accuracy_latency.png`` (Fig. 7-like, every run) are written.
 ``--jobs`` runs chases in parallel processes (each with one torch thread). The CNN is the
@@ -32,7 +33,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from spikefuse.sim.chase_report import ROW_COLUMNS, format_rows  # noqa: E402
+from spikefuse.sim.chase_report import (  # noqa: E402
+    PAIRED_COLUMNS,
+    ROW_COLUMNS,
+    format_rows,
+    paired_in_view,
+)
 
 TRAJECTORIES = ("straight", "sinusoid", "zigzag", "escape")
 WORLDS = ("sparse-forest", "dense-forest")
@@ -46,13 +52,15 @@ def parse_fusion_overrides(items: list[str]) -> dict:
             read as JSON (``true``, ``false``, ``null``, numbers), else kept as text.
 
     Returns:
-        The overrides, checked by building a ``FusionConfig`` with them.
+        The overrides, checked by applying them to the chase's default fusion
+        (``ChaseConfig().fusion``, as the chases do).
 
     Raises:
         ValueError: for an item without ``=``, an unknown field, a field the chase sets
             itself (``miss_resets_suspicion``: use its flag) or a value FusionConfig rejects.
     """
     from spikefuse.fusion.tracker import FusionConfig
+    from spikefuse.sim.chase import ChaseConfig
 
     names = {f.name for f in dataclasses.fields(FusionConfig)}
     out: dict = {}
@@ -71,7 +79,7 @@ def parse_fusion_overrides(items: list[str]) -> dict:
         except json.JSONDecodeError:
             out[key] = text
     try:
-        FusionConfig(**out)
+        dataclasses.replace(ChaseConfig().fusion, **out)
     except TypeError as exc:
         raise ValueError(f"--fusion: {exc}") from exc
     return out
@@ -342,14 +350,26 @@ def main(argv: list[str] | None = None) -> int:
             "tracking_accuracy", "throughput_hz", "median_latency_ms", "fused_latency_ms",
             "min_distance_m")
     table = format_rows(summary, cols)
+    pairs = paired_in_view([r for r in rows if r["mode"] == "cnn"],
+                           [r for r in rows if r["mode"] == "fused"])
+    paired = ""
+    if pairs:
+        paired = (
+            "\n\nTime in view, fused against CNN-only run by run (same world, trajectory and "
+            "seed): runs fused kept the prey in view longer / shorter / as long, the mean "
+            "difference (share of a run) and the two-sided sign test's p on longer against "
+            f"shorter.\n\n```\n{format_rows(pairs, PAIRED_COLUMNS)}\n```")
     print(table)
+    if pairs:
+        print("fused against CNN-only, run by run (same prey path):")
+        print(format_rows(pairs, PAIRED_COLUMNS))
     _figures(out, plots)
     (out / "summary.md").write_text(
         f"# Chase protocol\n\n{len(rows)} chases, {args.seconds:g} s each, {w}×{h}, CNN "
         f"latency {latency_ms:.1f} ms ({how}), detector "
         f"{'oracle (ground truth)' if args.oracle else args.detector or 'shipped default'}.\n"
         f"Medians over runs except in_view (mean), runs_in_view_90 and escapes (counts).\n\n"
-        f"```\n{table}\n```\n")
+        f"```\n{table}\n```{paired}\n")
     print(f"wrote {csv_path}, {out / 'summary.md'} and figures")
     return 0
 

@@ -66,6 +66,71 @@ def format_rows(rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> str:
                      for r in table)
 
 
+def sign_test_p(wins: int, losses: int) -> float:
+    """Two-sided exact sign test: the chance of a split at least as uneven as ``wins`` :
+    ``losses`` when either side is equally likely (ties left out beforehand).
+
+    Args:
+        wins: pairs in which one side was larger.
+        losses: pairs in which the other side was.
+
+    Returns:
+        The p-value in (0, 1]; 1.0 without untied pairs.
+    """
+    if wins < 0 or losses < 0:
+        raise ValueError(f"counts must be ≥ 0; got {wins}, {losses}")
+    n, k = wins + losses, min(wins, losses)
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0 ** n
+    return float(min(1.0, 2.0 * tail))
+
+
+def paired_in_view(baseline: Sequence[dict[str, Any]], other: Sequence[dict[str, Any]],
+                   tolerance: float = 1e-9) -> list[dict[str, Any]]:
+    """Time in view of two sets of chases compared pair by pair (same world, trajectory and
+    seed, so the same prey path), per world.
+
+    Args:
+        baseline: rows (:func:`chase_row`, or read back from ``results.csv``), e.g. CNN-only.
+        other: rows of the compared chases, e.g. fused.
+        tolerance: differences within this are ties.
+
+    Returns:
+        Per world (sorted): ``pairs``, ``longer`` / ``shorter`` / ``equal`` (runs in which
+        ``other`` kept the prey in view longer, shorter, as long), ``mean_difference``
+        (``other − baseline``, share of the run) and ``sign_test_p`` (:func:`sign_test_p` on
+        longer against shorter).
+
+    Raises:
+        ValueError: when a side holds the same world, trajectory and seed twice.
+    """
+    def index(rows: Sequence[dict[str, Any]], side: str) -> dict[tuple, float]:
+        out: dict[tuple, float] = {}
+        for r in rows:
+            key = (str(r["world"]), str(r["trajectory"]), str(r["seed"]))
+            if key in out:
+                raise ValueError(f"the {side} rows hold {key} twice; compare one mode at a time")
+            out[key] = float(r["in_view"])
+        return out
+
+    a, b = index(baseline, "baseline"), index(other, "compared")
+    table = []
+    for world in sorted({k[0] for k in a.keys() & b.keys()}):
+        diffs = np.array([b[k] - a[k] for k in sorted(a.keys() & b.keys()) if k[0] == world])
+        longer, shorter = int((diffs > tolerance).sum()), int((diffs < -tolerance).sum())
+        table.append({"world": world, "pairs": int(diffs.size), "longer": longer,
+                      "shorter": shorter, "equal": int(diffs.size) - longer - shorter,
+                      "mean_difference": float(diffs.mean()),
+                      "sign_test_p": sign_test_p(longer, shorter)})
+    return table
+
+
+PAIRED_COLUMNS = ("world", "pairs", "longer", "shorter", "equal", "mean_difference",
+                  "sign_test_p")
+"""Columns of :func:`paired_in_view`."""
+
+
 def _plt():
     import matplotlib
 
@@ -157,5 +222,6 @@ def latency_accuracy_points(result: ChaseResult) -> dict[str, tuple[float, float
     return out
 
 
-__all__ = ["ROW_COLUMNS", "chase_row", "format_rows", "latency_accuracy_points",
-           "plot_accuracy_latency", "plot_distance", "plot_paths"]
+__all__ = ["PAIRED_COLUMNS", "ROW_COLUMNS", "chase_row", "format_rows",
+           "latency_accuracy_points", "paired_in_view", "plot_accuracy_latency", "plot_distance",
+           "plot_paths", "sign_test_p"]

@@ -34,9 +34,23 @@ def test_tiny_protocol_runs_and_resumes(tmp_path, chase_script, capsys):
     cnn = next(r for r in rows if r["mode"] == "cnn")
     fused = next(r for r in rows if r["mode"] == "fused")
     assert float(fused["throughput_hz"]) > 5 * float(cnn["throughput_hz"])
-    assert (tmp_path / "summary.md").read_text().count("sparse-forest") >= 2
+    summary = (tmp_path / "summary.md").read_text()
+    assert summary.count("sparse-forest") >= 3  # both modes and the run-by-run comparison
+    assert "sign_test_p" in summary
     assert (tmp_path / "accuracy_latency.png").stat().st_size > 0
+    # the same comparison from the folder, by the two-folder script
     capsys.readouterr()
+    compare = load_script("eval/compare_chases.py")
+    assert compare.main([str(tmp_path), str(tmp_path), "--base-mode", "cnn"]) == 0
+    table = capsys.readouterr().out.splitlines()[-1].split()
+    diff = float(fused["in_view"]) - float(cnn["in_view"])
+    assert table[0] == "sparse-forest" and table[1] == "1"
+    assert [int(v) for v in table[2:5]] == [int(diff > 1e-9), int(diff < -1e-9),
+                                            int(abs(diff) <= 1e-9)]
+    with pytest.raises(ValueError, match="no 'snn' chases"):
+        compare.main([str(tmp_path), str(tmp_path), "--other-mode", "snn"])
+    with pytest.raises(ValueError, match="no results.csv"):
+        compare.main([str(tmp_path / "missing"), str(tmp_path)])
     assert chase_script.main(args) == 0
     assert "0 chases to run (2 already" in capsys.readouterr().out
     with (tmp_path / "results.csv").open() as fh:
@@ -91,6 +105,11 @@ def test_parse_fusion_overrides(chase_script):
         chase_script.parse_fusion_overrides(["miss_resets_suspicion=true"])
     with pytest.raises(ValueError, match="consistent_output"):
         chase_script.parse_fusion_overrides(["consistent_output=cnn"])
+    # checked against the chase's default (trust_window 4), not FusionConfig's (0)
+    assert chase_script.parse_fusion_overrides(["trust_min_agreements=4"]) == {
+        "trust_min_agreements": 4}
+    with pytest.raises(ValueError, match="trust_min_agreements"):
+        chase_script.parse_fusion_overrides(["trust_min_agreements=5"])
 
 
 def test_fusion_overrides_reach_the_chase_and_are_recorded(tmp_path, chase_script):
