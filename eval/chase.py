@@ -8,8 +8,9 @@
 
 Every run is a closed-loop chase (:func:`spikefuse.sim.chase.run_chase`). Rows go to
 ``results.csv`` as they finish (a rerun skips the runs already there); then ``summary.md``
-(per world and mode: time in view, escapes, accuracy, tracking accuracy, throughput, latency;
-with both modes, fused against CNN-only run by run: longer / shorter / equal, sign test),
+(per world and mode: time in view, time in the field of view, escapes, accuracy, tracking
+accuracy, throughput, latency; with both modes, fused against CNN-only run by run: longer /
+shorter / equal, sign test),
 ``paths_<world>.png`` (Fig. 6-like: top-view paths per mode and the distance against time, one
 trajectory and seed) and ``accuracy_latency.png`` (Fig. 7-like, every run) are written.
 ``--jobs`` runs chases in parallel processes (each with one torch thread). The CNN is the
@@ -162,8 +163,10 @@ def _summary(rows: list[dict]) -> list[dict]:
                 v = v[np.isfinite(v)]
                 return float(np.median(v)) if v.size else float("nan")
 
+            fov = [float(r["in_fov"]) for r in sel if r.get("in_fov") not in (None, "")]
             out.append({"world": world, "mode": mode, "runs": len(sel),
                         "in_view": float(np.mean([float(r["in_view"]) for r in sel])),
+                        "in_fov": float(np.mean(fov)) if len(fov) == len(sel) else float("nan"),
                         "runs_in_view_90": sum(float(r["in_view"]) >= 0.9 for r in sel),
                         "escapes": sum(int(float(r["escapes"])) for r in sel),
                         "accuracy": med("accuracy"), "tracking_accuracy":
@@ -301,10 +304,20 @@ def main(argv: list[str] | None = None) -> int:
 
     csv_path = out / "results.csv"
     done: dict[tuple, dict] = {}
+    fields = [*ROW_COLUMNS, "wall_s"]
     if csv_path.exists():
         with csv_path.open() as fh:
-            for row in csv.DictReader(fh):
+            reader = csv.DictReader(fh)
+            # a folder from before a column was added goes on with its own header (new rows
+            # leave that column out), so its rows keep their columns
+            old_fields = list(reader.fieldnames or [])
+            if not old_fields or set(old_fields) - set(fields) or \
+                    not {"world", "trajectory", "seed", "mode", "in_view"} <= set(old_fields):
+                raise ValueError(f"{csv_path} is not a results file of this script (columns "
+                                 f"{old_fields}); use another --out")
+            for row in reader:
                 done[_key(row)] = row
+        fields = old_fields
     jobs = []
     for world in args.worlds:
         for traj in args.trajectories:
@@ -323,7 +336,6 @@ def main(argv: list[str] | None = None) -> int:
                                  "fusion": fusion_overrides,
                                  "follow_rotation": args.follow_rotation})
     print(f"{len(jobs)} chases to run ({len(done)} already in {csv_path})")
-    fields = [*ROW_COLUMNS, "wall_s"]
     plots: dict[tuple, dict] = {}
     new_file = not csv_path.exists()
     with csv_path.open("a", newline="") as fh:
@@ -346,7 +358,7 @@ def main(argv: list[str] | None = None) -> int:
 
     rows = list(done.values())
     summary = _summary(rows)
-    cols = ("world", "mode", "runs", "in_view", "runs_in_view_90", "escapes", "accuracy",
+    cols = ("world", "mode", "runs", "in_view", "in_fov", "runs_in_view_90", "escapes", "accuracy",
             "tracking_accuracy", "throughput_hz", "median_latency_ms", "fused_latency_ms",
             "min_distance_m")
     table = format_rows(summary, cols)
@@ -368,7 +380,9 @@ def main(argv: list[str] | None = None) -> int:
         f"# Chase protocol\n\n{len(rows)} chases, {args.seconds:g} s each, {w}×{h}, CNN "
         f"latency {latency_ms:.1f} ms ({how}), detector "
         f"{'oracle (ground truth)' if args.oracle else args.detector or 'shipped default'}.\n"
-        f"Medians over runs except in_view (mean), runs_in_view_90 and escapes (counts).\n\n"
+        f"Medians over runs except in_view and in_fov (means; in_fov: the prey inside the "
+        f"field of view, hidden by trees or not — nan for rows written before the column), "
+        f"runs_in_view_90 and escapes (counts).\n\n"
         f"```\n{table}\n```{paired}\n")
     print(f"wrote {csv_path}, {out / 'summary.md'} and figures")
     return 0

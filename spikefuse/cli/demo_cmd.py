@@ -6,11 +6,11 @@
    steering on the CNN alone (run at its maximum rate), once on the fusion (the SNN every
    epoch, the CNN on the adaptive schedule with the on-demand trigger) — the simulator renders
    the frames and emulates the events and IMU as the predator moves.
-3. Prints the comparison table (time with the prey in view, escapes, distances, accuracy and
-   tracking accuracy of the steering stream, throughput, latency) and writes to the output
-   folder: ``results.csv``, ``paths.png`` and ``distance.png`` (like the paper's Fig. 6),
-   ``accuracy_latency.png`` (like Fig. 7) and ``chase_fused.mp4`` (the fused run's frames with
-   events, SNN point, CNN box, fused point and suspicion).
+3. Prints the comparison table (time with the prey in view and in the field of view, escapes,
+   distances, accuracy and tracking accuracy of the steering stream, throughput, latency) and
+   writes to the output folder: ``results.csv``, ``paths.png`` and ``distance.png`` (like the
+   paper's Fig. 6), ``accuracy_latency.png`` (like Fig. 7) and ``chase_fused.mp4`` (the fused
+   run's frames with events, SNN point, CNN box, fused point and suspicion).
 
 Every figure it prints is measured in the run. ``--oracle`` replaces the detector by the ground
 truth (a stand-in for trying the loop without a checkpoint; its CNN figures are not a
@@ -156,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
     _write_video(out / "chase_fused.mp4", frames, fused_ctl, fused_rec, mp4_writer, np)
 
     print("[3/3] closed-loop chase, steering on CNN-only vs fused (measured in this run):")
-    print(format_rows(rows, ("mode", "in_view", "escapes", "min_distance_m",
+    print(format_rows(rows, ("mode", "in_view", "in_fov", "escapes", "min_distance_m",
                              "final_distance_m", "accuracy", "tracking_accuracy",
                              "throughput_hz", "median_latency_ms", "fused_latency_ms")))
     print("streams of the fused run:")

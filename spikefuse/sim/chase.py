@@ -322,7 +322,13 @@ class ChaseResult:
         mode: the steering stream.
         reports: per stream (``"snn"``, ``"cnn"``, ``"fused"``), a
             :class:`~spikefuse.metrics.StreamReport`.
-        in_view_fraction: share of the epochs with the prey in view.
+        in_view_fraction: share of the ground truth's samples (epoch edges and frames) with
+            the prey in view: inside the field of view and not hidden behind the scene.
+        in_fov_fraction: share of the control ticks with the prey inside the field of view,
+            hidden or not (its amodal box overlaps the image): ``in_fov − in_view`` is, to the
+            sampling, the share it was hidden by the scene while in the field of view.
+        in_fov: per control tick (the rows of ``predator_xy``), the prey inside the field of
+            view, bool ``(N,)``.
         escapes: times the prey stayed out of view for ≥ ``escape_s`` after having been seen.
         escaped_at_end: the run ended in such an escape.
         distance_t_s: times of the distance samples (s).
@@ -338,6 +344,8 @@ class ChaseResult:
     mode: str
     reports: dict[str, StreamReport]
     in_view_fraction: float
+    in_fov_fraction: float
+    in_fov: np.ndarray
     escapes: int
     escaped_at_end: bool
     distance_t_s: np.ndarray
@@ -389,7 +397,8 @@ def score_chase(controller: ChaseController, recording: Recording, sim_config: A
         radius_px: accuracy radius, px.
         escape_s: minimum out-of-view spell counted as an escape, s.
     """
-    from spikefuse.sim.drone import DroneShape
+    from spikefuse.sim.drone import DroneShape, ground_truth_box
+    from spikefuse.sim.geometry import Pose, default_intrinsics
     from spikefuse.sim.trajectories import PreyTrajectory
 
     truth = recording.ground_truth
@@ -415,13 +424,18 @@ def score_chase(controller: ChaseController, recording: Recording, sim_config: A
     traj = PreyTrajectory.build(traj_cfg, sim_config.seed, sim_config.predator_position,
                                 math.radians(sim_config.predator_yaw_deg))
     prey_xy = np.asarray(traj.position(path_t * 1e-6)).reshape(-1, 3)[:, :2]
+    intr = default_intrinsics(sim_config.width, sim_config.height, sim_config.hfov_deg)
+    in_fov = np.array([ground_truth_box(traj.state(t * 1e-6), Pose.from_euler(pos, yaw, pitch),
+                                        intr, shape)[2]
+                       for t, pos, yaw, pitch in controller.predator_path], dtype=bool)
     n_epochs = len(tl.streams["snn"])
     total = n_epochs * tl.snn_latency_us + len(tl.cnn_runs) * tl.cnn_latency_us
     mode = controller.config.mode
     n_out = n_epochs + len(tl.cnn_runs)
     return ChaseResult(
         mode=mode, reports=reports, in_view_fraction=float(visible.mean()) if visible.size
-        else float("nan"), escapes=escapes, escaped_at_end=at_end,
+        else float("nan"), in_fov_fraction=float(in_fov.mean()) if in_fov.size else float("nan"),
+        in_fov=in_fov, escapes=escapes, escaped_at_end=at_end,
         distance_t_s=np.asarray(truth.t_us) * 1e-6, distance_m=dist, predator_xy=pred_xy,
         prey_xy=prey_xy, cnn_runs=len(tl.cnn_runs),
         fused_latency_ms=fused_latency_us(total, n_out) / 1000.0, seconds=sim_config.seconds)

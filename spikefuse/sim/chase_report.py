@@ -15,8 +15,8 @@ import numpy as np
 
 from spikefuse.sim.chase import ChaseResult
 
-ROW_COLUMNS = ("world", "trajectory", "seed", "mode", "seconds", "in_view", "escapes",
-               "escaped_at_end", "final_distance_m", "min_distance_m", "accuracy",
+ROW_COLUMNS = ("world", "trajectory", "seed", "mode", "seconds", "in_view", "in_fov",
+               "escapes", "escaped_at_end", "final_distance_m", "min_distance_m", "accuracy",
                "tracking_accuracy", "throughput_hz", "median_latency_ms", "fused_latency_ms",
                "snn_accuracy", "cnn_accuracy", "fused_accuracy", "cnn_runs")
 """Columns of :func:`chase_row`."""
@@ -37,6 +37,7 @@ def chase_row(result: ChaseResult, **labels: Any) -> dict[str, Any]:
     row = {k: labels.get(k, "") for k in ("world", "trajectory", "seed")}
     row.update({
         "mode": result.mode, "seconds": result.seconds, "in_view": result.in_view_fraction,
+        "in_fov": result.in_fov_fraction,
         "escapes": result.escapes, "escaped_at_end": int(result.escaped_at_end),
         "final_distance_m": float(dist[-1]) if dist.size else float("nan"),
         "min_distance_m": float(dist.min()) if dist.size else float("nan"),

@@ -182,3 +182,32 @@ def test_fusion_settings_are_recorded_whole_and_old_folders_ran_without_the_trus
     with pytest.raises(ValueError, match="fusion_config"):
         chase_script.main(["--out", str(old), *args])
     assert chase_script.main(["--out", str(old), *args, "--fusion", *PRE_TRUST]) == 0
+
+
+def test_a_folder_from_before_a_column_resumes_with_its_own_header(tmp_path, chase_script):
+    args = ["--out", str(tmp_path), "--worlds", "sparse-forest", "--trajectories", "straight",
+            "--seeds", "0", "--seconds", "0.2", "--size", "96x72", "--oracle",
+            "--cnn-latency-ms", "30"]
+    assert chase_script.main([*args, "--modes", "cnn"]) == 0
+    path = tmp_path / "results.csv"
+    with path.open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert 0.0 <= float(rows[0]["in_fov"]) <= 1.0
+    old_fields = [f for f in rows[0] if f != "in_fov"]  # as written before in_fov existed
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=old_fields, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    assert chase_script.main([*args, "--modes", "cnn", "fused"]) == 0
+    with path.open() as fh:
+        reader = csv.DictReader(fh)
+        resumed = list(reader)
+    assert reader.fieldnames == old_fields
+    assert [r["mode"] for r in resumed] == ["cnn", "fused"]
+    assert resumed[0] == {k: rows[0][k] for k in old_fields}
+    assert all(0.0 <= float(r["in_view"]) <= 1.0 for r in resumed)
+    # a CSV that is not this script's is refused and left as it is
+    path.write_text("a,b\n1,2\n")
+    with pytest.raises(ValueError, match="not a results file"):
+        chase_script.main(args)
+    assert path.read_text() == "a,b\n1,2\n"

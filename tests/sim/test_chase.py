@@ -137,3 +137,29 @@ def test_following_the_rotation_integrates_the_predators_true_turn():
     assert run_chase(sim, ChaseConfig(mode="cnn", cnn_latency_ms=30.0, snn_latency_ms=0.1,
                                       follow_rotation=False),
                      oracle_detector(), oracle=True)[1].timeline.rotation is None
+
+
+@pytest.mark.parametrize("world,seed", [("open-field", 0), ("dense-forest", 2)])
+def test_in_fov_holds_every_tick_the_prey_is_in_view(world, seed):
+    """``in_fov`` (the prey's amodal box inside the image, from the logged predator pose and
+    the prey's path, occlusion ignored) is true at every tick at which the sim's ground truth
+    has the prey in view; a slow CNN loses a fast prey, so both values occur."""
+    from spikefuse.sim.chase_report import chase_row
+
+    sim = SimConfig(world=world, seconds=1.0, width=96, height=72, seed=seed,
+                    trajectory=TrajectoryConfig(kind="zigzag", speed_m_s=8.0,
+                                                start_distance_m=2.5))
+    res, ctl, rec = run_chase(sim, ChaseConfig(mode="cnn", cnn_latency_ms=300.0,
+                                               snn_latency_ms=0.1), oracle_detector(),
+                              oracle=True)
+    gt = rec.ground_truth
+    ticks = np.array([p[0] for p in ctl.predator_path])
+    idx = np.searchsorted(gt.t_us, ticks)
+    assert np.array_equal(np.asarray(gt.t_us)[idx], ticks)  # the truth is sampled at ticks
+    visible = np.asarray(gt.visible)[idx]
+    assert res.in_fov.shape == (len(ticks),) == (res.predator_xy.shape[0],)
+    assert not np.any(visible & ~res.in_fov)
+    assert res.in_fov.any() and not res.in_fov.all()
+    assert res.in_fov_fraction == pytest.approx(res.in_fov.mean())
+    assert res.in_fov_fraction >= visible.mean()
+    assert chase_row(res)["in_fov"] == res.in_fov_fraction
