@@ -18,7 +18,7 @@ from spikefuse.sim.chase import ChaseResult
 ROW_COLUMNS = ("world", "trajectory", "seed", "mode", "seconds", "in_view", "in_fov",
                "escapes", "escaped_at_end", "final_distance_m", "min_distance_m", "accuracy",
                "tracking_accuracy", "throughput_hz", "median_latency_ms", "fused_latency_ms",
-               "snn_accuracy", "cnn_accuracy", "fused_accuracy", "cnn_runs")
+               "snn_accuracy", "cnn_accuracy", "fused_accuracy", "cnn_recall", "cnn_runs")
 """Columns of :func:`chase_row`."""
 
 
@@ -26,7 +26,9 @@ def chase_row(result: ChaseResult, **labels: Any) -> dict[str, Any]:
     """One chase as a flat row (:data:`ROW_COLUMNS`).
 
     ``accuracy``, ``tracking_accuracy``, ``throughput_hz`` and ``median_latency_ms`` are those
-    of the stream that steered (``mode``); ``*_accuracy`` are every stream's.
+    of the stream that steered (``mode``); ``*_accuracy`` are every stream's; ``cnn_recall``
+    is the share of the CNN's results that found the prey among those available while it was
+    in view (:class:`~spikefuse.metrics.LocalizationScore`).
 
     Args:
         result: the chase.
@@ -47,6 +49,7 @@ def chase_row(result: ChaseResult, **labels: Any) -> dict[str, Any]:
         "snn_accuracy": result.reports["snn"].score.accuracy,
         "cnn_accuracy": result.reports["cnn"].score.accuracy,
         "fused_accuracy": result.reports["fused"].score.accuracy,
+        "cnn_recall": result.reports["cnn"].score.recall,
         "cnn_runs": result.cnn_runs,
     })
     for k, v in labels.items():

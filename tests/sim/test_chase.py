@@ -162,4 +162,6 @@ def test_in_fov_holds_every_tick_the_prey_is_in_view(world, seed):
     assert res.in_fov.any() and not res.in_fov.all()
     assert res.in_fov_fraction == pytest.approx(res.in_fov.mean())
     assert res.in_fov_fraction >= visible.mean()
-    assert chase_row(res)["in_fov"] == res.in_fov_fraction
+    row = chase_row(res)
+    assert row["in_fov"] == res.in_fov_fraction
+    assert row["cnn_recall"] == pytest.approx(res.reports["cnn"].score.recall, nan_ok=True)
