@@ -266,6 +266,22 @@ def main(argv: list[str] | None = None) -> int:
                 "hist_bin": args.hist_bin, "miss_resets_suspicion": args.miss_resets_suspicion,
                 "fusion": fusion_overrides, "follow_rotation": args.follow_rotation,
                 "fusion_config": effective_fusion(fusion_overrides, args.miss_resets_suspicion)}
+    csv_path = out / "results.csv"
+    done: dict[tuple, dict] = {}
+    fields = [*ROW_COLUMNS, "wall_s"]
+    if csv_path.exists():
+        with csv_path.open() as fh:
+            reader = csv.DictReader(fh)
+            # a folder from before a column was added goes on with its own header (new rows
+            # leave that column out), so its rows keep their columns
+            old_fields = list(reader.fieldnames or [])
+            if not old_fields or set(old_fields) - set(fields) or \
+                    not {"world", "trajectory", "seed", "mode", "in_view"} <= set(old_fields):
+                raise ValueError(f"{csv_path} is not a results file of this script (columns "
+                                 f"{old_fields}); use another --out")
+            for row in reader:
+                done[_key(row)] = row
+        fields = old_fields
     settings_path = out / "settings.json"
     measured = None
     if settings_path.exists():  # a resumed protocol: the same settings, the same latency
@@ -302,22 +318,6 @@ def main(argv: list[str] | None = None) -> int:
     print(f"CNN latency {latency_ms:.1f} ms ({how}); detector: "
           f"{'oracle' if args.oracle else args.detector or 'shipped default'}")
 
-    csv_path = out / "results.csv"
-    done: dict[tuple, dict] = {}
-    fields = [*ROW_COLUMNS, "wall_s"]
-    if csv_path.exists():
-        with csv_path.open() as fh:
-            reader = csv.DictReader(fh)
-            # a folder from before a column was added goes on with its own header (new rows
-            # leave that column out), so its rows keep their columns
-            old_fields = list(reader.fieldnames or [])
-            if not old_fields or set(old_fields) - set(fields) or \
-                    not {"world", "trajectory", "seed", "mode", "in_view"} <= set(old_fields):
-                raise ValueError(f"{csv_path} is not a results file of this script (columns "
-                                 f"{old_fields}); use another --out")
-            for row in reader:
-                done[_key(row)] = row
-        fields = old_fields
     jobs = []
     for world in args.worlds:
         for traj in args.trajectories:

@@ -206,8 +206,14 @@ def test_a_folder_from_before_a_column_resumes_with_its_own_header(tmp_path, cha
     assert [r["mode"] for r in resumed] == ["cnn", "fused"]
     assert resumed[0] == {k: rows[0][k] for k in old_fields}
     assert all(0.0 <= float(r["in_view"]) <= 1.0 for r in resumed)
-    # a CSV that is not this script's is refused and left as it is
+    # a CSV that is not this script's is refused and left as it is, nothing written beside it
     path.write_text("a,b\n1,2\n")
     with pytest.raises(ValueError, match="not a results file"):
         chase_script.main(args)
     assert path.read_text() == "a,b\n1,2\n"
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "results.csv").write_text("a,b\n1,2\n")
+    with pytest.raises(ValueError, match="not a results file"):
+        chase_script.main([*args[2:], "--out", str(foreign)])
+    assert sorted(p.name for p in foreign.iterdir()) == ["results.csv"]
