@@ -42,6 +42,8 @@ from spikefuse.sim.chase_report import (  # noqa: E402
 )
 
 TRAJECTORIES = ("straight", "sinusoid", "zigzag", "escape")
+DEFAULT_SCORE_THRESHOLD = 0.5
+"""The detector's score threshold unless ``--score-threshold`` (``FrameDetector``'s default)."""
 WORLDS = ("sparse-forest", "dense-forest")
 
 
@@ -102,8 +104,9 @@ def _one(job: dict) -> tuple[dict, dict]:
     else:
         from spikefuse.detect.infer import FrameDetector
 
-        detect, oracle = FrameDetector.from_checkpoint(job["detector"],
-                                                       verifier=job["verifier"]), False
+        detect, oracle = FrameDetector.from_checkpoint(
+            job["detector"], score_threshold=job["score_threshold"],
+            verifier=job["verifier"]), False
     sim = SimConfig(world=job["world"], seconds=job["seconds"], width=job["size"][0],
                     height=job["size"][1], seed=job["seed"],
                     trajectory=TrajectoryConfig(kind=job["trajectory"],
@@ -202,6 +205,10 @@ def check_settings(args: argparse.Namespace, size: tuple[int, int], fusion: dict
 
     if args.cnn_latency_ms is not None and not args.cnn_latency_ms > 0:
         raise ValueError(f"--cnn-latency-ms must be > 0; got {args.cnn_latency_ms}")
+    if not 0.0 <= args.score_threshold <= 1.0:
+        raise ValueError(f"--score-threshold must be in [0, 1]; got {args.score_threshold}")
+    if args.oracle and args.score_threshold != DEFAULT_SCORE_THRESHOLD:
+        raise ValueError("--score-threshold is the detector's; the oracle has none")
     for world in args.worlds:
         load_world(world)
     for traj in args.trajectories:
@@ -232,6 +239,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="the detector's second stage: none (the default here: the "
                    "verifier, trained on real videos, rejects many simulated "
                    "dense-forest drones), auto, or a verifier file")
+    p.add_argument("--score-threshold", type=finite_float, default=DEFAULT_SCORE_THRESHOLD,
+                   help="the detector finds a drone when its top score is at least this "
+                        f"({DEFAULT_SCORE_THRESHOLD}, FrameDetector's default)")
     p.add_argument("--cnn-latency-ms", type=finite_float, default=None,
                    help="CNN latency (default: the detector's, measured once here)")
     p.add_argument("--hist-bin", type=int, default=10,
@@ -261,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
 
     settings = {"seconds": args.seconds, "size": [w, h], "prey_speed": args.prey_speed,
                 "prey_distance": args.prey_distance, "detector": args.detector,
-                "verifier": args.verifier,
+                "verifier": args.verifier, "score_threshold": args.score_threshold,
                 "oracle": args.oracle, "cnn_latency_ms": args.cnn_latency_ms,
                 "hist_bin": args.hist_bin, "miss_resets_suspicion": args.miss_resets_suspicion,
                 "fusion": fusion_overrides, "follow_rotation": args.follow_rotation,
@@ -290,6 +300,7 @@ def main(argv: list[str] | None = None) -> int:
         old.setdefault("miss_resets_suspicion", False)  # folders written before the options
         old.setdefault("fusion", {})
         old.setdefault("follow_rotation", False)
+        old.setdefault("score_threshold", DEFAULT_SCORE_THRESHOLD)
         from spikefuse.fusion.tracker import FusionConfig
 
         old.setdefault("fusion_config", effective_fusion(  # before the SNN-trust check
@@ -330,6 +341,7 @@ def main(argv: list[str] | None = None) -> int:
                                  "prey_speed": args.prey_speed,
                                  "prey_distance": args.prey_distance, "oracle": args.oracle,
                                  "detector": args.detector, "verifier": args.verifier,
+                                 "score_threshold": args.score_threshold,
                                  "latency_ms": latency_ms,
                                  "hist_bin": args.hist_bin,
                                  "miss_resets_suspicion": args.miss_resets_suspicion,

@@ -217,3 +217,36 @@ def test_a_folder_from_before_a_column_resumes_with_its_own_header(tmp_path, cha
     with pytest.raises(ValueError, match="not a results file"):
         chase_script.main([*args[2:], "--out", str(foreign)])
     assert sorted(p.name for p in foreign.iterdir()) == ["results.csv"]
+
+
+def test_score_threshold_is_checked_recorded_and_resumed(tmp_path, chase_script, capsys):
+    bad = tmp_path / "bad"
+    with pytest.raises(ValueError, match="score-threshold must be in"):
+        chase_script.main(["--out", str(bad), "--score-threshold", "1.5"])
+    with pytest.raises(ValueError, match="the oracle has none"):
+        chase_script.main(["--out", str(bad), "--oracle", "--cnn-latency-ms", "30",
+                           "--score-threshold", "0.4"])
+    assert not bad.exists()
+    out = tmp_path / "run"
+    args = ["--out", str(out), "--worlds", "sparse-forest", "--trajectories", "straight",
+            "--seeds", "0", "--seconds", "0.2", "--size", "96x72", "--modes", "cnn",
+            "--cnn-latency-ms", "30"]
+    assert chase_script.main(args) == 0
+    settings = json.loads((out / "settings.json").read_text())
+    assert settings["score_threshold"] == 0.5
+    with pytest.raises(ValueError, match="score_threshold"):
+        chase_script.main([*args, "--score-threshold", "0.4"])
+    del settings["score_threshold"]  # a folder from before the option: the default's
+    (out / "settings.json").write_text(json.dumps(settings))
+    capsys.readouterr()
+    assert chase_script.main(args) == 0
+    assert "0 chases to run (1 already" in capsys.readouterr().out
+    # the threshold reaches the detector: at 1.0 it never finds the prey, at 0 whenever it
+    # has a box
+    recalls = {}
+    for th in ("1.0", "0.0"):
+        folder = tmp_path / f"th{th}"
+        assert chase_script.main([*args[2:], "--out", str(folder), "--score-threshold", th]) == 0
+        with (folder / "results.csv").open() as fh:
+            recalls[th] = float(next(csv.DictReader(fh))["cnn_recall"])
+    assert recalls["1.0"] == 0.0 < recalls["0.0"]
