@@ -42,8 +42,6 @@ from spikefuse.sim.chase_report import (  # noqa: E402
 )
 
 TRAJECTORIES = ("straight", "sinusoid", "zigzag", "escape")
-DEFAULT_SCORE_THRESHOLD = 0.5
-"""The detector's score threshold unless ``--score-threshold`` (``FrameDetector``'s default)."""
 WORLDS = ("sparse-forest", "dense-forest")
 
 
@@ -207,6 +205,8 @@ def check_settings(args: argparse.Namespace, size: tuple[int, int], fusion: dict
         raise ValueError(f"--cnn-latency-ms must be > 0; got {args.cnn_latency_ms}")
     if not 0.0 <= args.score_threshold <= 1.0:
         raise ValueError(f"--score-threshold must be in [0, 1]; got {args.score_threshold}")
+    from spikefuse.detect.infer import DEFAULT_SCORE_THRESHOLD
+
     if args.oracle and args.score_threshold != DEFAULT_SCORE_THRESHOLD:
         raise ValueError("--score-threshold is the detector's; the oracle has none")
     for world in args.worlds:
@@ -221,6 +221,7 @@ def check_settings(args: argparse.Namespace, size: tuple[int, int], fusion: dict
 
 def main(argv: list[str] | None = None) -> int:
     from spikefuse.cli.inputs import finite_float
+    from spikefuse.detect.infer import DEFAULT_SCORE_THRESHOLD
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", default="out/chase", help="output folder (out/chase)")
@@ -241,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
                    "dense-forest drones), auto, or a verifier file")
     p.add_argument("--score-threshold", type=finite_float, default=DEFAULT_SCORE_THRESHOLD,
                    help="the detector finds a drone when its top score is at least this "
-                        f"({DEFAULT_SCORE_THRESHOLD}, FrameDetector's default)")
+                        f"({DEFAULT_SCORE_THRESHOLD}, the detector's default)")
     p.add_argument("--cnn-latency-ms", type=finite_float, default=None,
                    help="CNN latency (default: the detector's, measured once here)")
     p.add_argument("--hist-bin", type=int, default=10,

@@ -51,6 +51,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the detector's second stage: none (the default here: the "
                         "verifier, trained on real videos, rejects many simulated "
                         "dense-forest drones), auto, or a verifier file")
+    parser.add_argument("--score-threshold", type=finite_float, default=None,
+                        help="the detector finds a drone when its top score is at least this "
+                        "(default: FrameDetector's, "
+                        "spikefuse.detect.infer.DEFAULT_SCORE_THRESHOLD)")
     parser.add_argument("--cnn-latency-ms", type=finite_float, default=None,
                         help="CNN latency (default: the detector's, measured on this host)")
     parser.add_argument("--hist-bin", type=int, default=10,
@@ -94,6 +98,10 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--cnn-latency-ms must be > 0")
     if args.oracle and args.detector is not None:
         raise ValueError("--oracle and --detector exclude each other")
+    if args.score_threshold is not None and not 0.0 <= args.score_threshold <= 1.0:
+        raise ValueError(f"--score-threshold must be in [0, 1]; got {args.score_threshold}")
+    if args.oracle and args.score_threshold is not None:
+        raise ValueError("--score-threshold is the detector's; the oracle has none")
     sim = SimConfig(world=args.world, seconds=float(args.seconds), width=width, height=height,
                     trajectory=TrajectoryConfig(kind=args.trajectory,
                                                 speed_m_s=float(args.prey_speed),
@@ -117,7 +125,11 @@ def run(args: argparse.Namespace) -> int:
         from spikefuse.detect.infer import FrameDetector, default_checkpoint
 
         ckpt = Path(args.detector) if args.detector else default_checkpoint()
-        detect = FrameDetector.from_checkpoint(ckpt, verifier=args.verifier)
+        from spikefuse.detect.infer import DEFAULT_SCORE_THRESHOLD
+
+        detect = FrameDetector.from_checkpoint(
+            ckpt, verifier=args.verifier, score_threshold=DEFAULT_SCORE_THRESHOLD
+            if args.score_threshold is None else args.score_threshold)
         oracle, what = False, f"{ckpt.name}"
         if args.cnn_latency_ms is None:
             latency_ms = detect.measure_latency_ms((width, height))

@@ -31,6 +31,9 @@ TRAIN_COMMAND = "python train/train.py fit --config configs/detector/default.yam
 DEFAULT_VERIFIER = DEFAULT_CHECKPOINT.parent / "verifier_default.pt"
 """The shipped detector's second stage (mined on its boxes)."""
 
+DEFAULT_SCORE_THRESHOLD = 0.5
+"""A frame has a drone iff its top drone score is at least this (:class:`FrameDetector`)."""
+
 VERIFIER_COMMAND = ("python train/train_verifier.py --out runs/verifier2 && "
                     "python train/train_verifier.py --out runs/verifier3 --background-copies 2 && "
                     "python train/ensemble_verifiers.py runs/verifier2/verifier.pt "
@@ -132,7 +135,7 @@ class FrameDetector:
             :data:`~spikefuse.detect.verify.DETECTOR_SCORE_WEIGHT`).
     """
 
-    def __init__(self, model: nn.Module, score_threshold: float = 0.5,
+    def __init__(self, model: nn.Module, score_threshold: float = DEFAULT_SCORE_THRESHOLD,
                  threads: int | None = None, verifier: nn.Module | None = None,
                  top_k: int = 5, detector_weight: float = DETECTOR_SCORE_WEIGHT) -> None:
         if not (np.isfinite(score_threshold) and 0.0 <= score_threshold <= 1.0):
@@ -151,7 +154,8 @@ class FrameDetector:
         self.detector_weight = float(detector_weight)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path | None = None, score_threshold: float = 0.5,
+    def from_checkpoint(cls, path: str | Path | None = None,
+                        score_threshold: float = DEFAULT_SCORE_THRESHOLD,
                         threads: int | None = None, verifier: str | Path | None = "auto",
                         top_k: int = 5) -> FrameDetector:
         """Loads a checkpoint (``None``: the shipped default) and its verifier
@@ -197,6 +201,6 @@ class FrameDetector:
         return float(np.median(times))
 
 
-__all__ = ["DEFAULT_CHECKPOINT", "DEFAULT_VERIFIER", "DRONE_LABEL", "TRAIN_COMMAND",
-           "VERIFIER_COMMAND", "FrameDetector", "best_drone_box", "default_checkpoint",
-           "resolve_verifier", "rgb_to_tensor"]
+__all__ = ["DEFAULT_CHECKPOINT", "DEFAULT_SCORE_THRESHOLD", "DEFAULT_VERIFIER", "DRONE_LABEL",
+           "TRAIN_COMMAND", "VERIFIER_COMMAND", "FrameDetector", "best_drone_box",
+           "default_checkpoint", "resolve_verifier", "rgb_to_tensor"]

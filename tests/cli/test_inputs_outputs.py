@@ -106,6 +106,11 @@ def test_folder_outputs_refuse_a_file_and_leave_nothing_on_bad_settings(tmp_path
     assert "--seeds must be ≥ 0" in _error(capsys)
     assert main(["demo", "--oracle", "--hist-bin", "0", "--out", str(tmp_path / "demo")]) == 1
     assert "hist_bin" in _error(capsys)
+    assert main(["demo", "--score-threshold", "1.5", "--out", str(tmp_path / "demo")]) == 1
+    assert "--score-threshold must be in [0, 1]" in _error(capsys)
+    assert main(["demo", "--oracle", "--score-threshold", "0.4",
+                 "--out", str(tmp_path / "demo")]) == 1
+    assert "the oracle has none" in _error(capsys)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.h5"]
 
 
