@@ -195,6 +195,7 @@ def check_settings(args: argparse.Namespace, size: tuple[int, int], fusion: dict
     Raises:
         ValueError: naming the bad setting (world, trajectory, speed, distance, latency …).
     """
+    from spikefuse.detect.infer import DEFAULT_SCORE_THRESHOLD
     from spikefuse.sim.chase import ChaseConfig
     from spikefuse.sim.simulate import SimConfig
     from spikefuse.sim.trajectories import TrajectoryConfig
@@ -205,8 +206,6 @@ def check_settings(args: argparse.Namespace, size: tuple[int, int], fusion: dict
         raise ValueError(f"--cnn-latency-ms must be > 0; got {args.cnn_latency_ms}")
     if not 0.0 <= args.score_threshold <= 1.0:
         raise ValueError(f"--score-threshold must be in [0, 1]; got {args.score_threshold}")
-    from spikefuse.detect.infer import DEFAULT_SCORE_THRESHOLD
-
     if args.oracle and args.score_threshold != DEFAULT_SCORE_THRESHOLD:
         raise ValueError("--score-threshold is the detector's; the oracle has none")
     for world in args.worlds:

@@ -122,11 +122,13 @@ def run(args: argparse.Namespace) -> int:
         latency_ms = 63.0 if args.cnn_latency_ms is None else float(args.cnn_latency_ms)
         how = "given" if args.cnn_latency_ms is not None else "assumed (oracle)"
     else:
-        from spikefuse.detect.infer import FrameDetector, default_checkpoint
+        from spikefuse.detect.infer import (
+            DEFAULT_SCORE_THRESHOLD,
+            FrameDetector,
+            default_checkpoint,
+        )
 
         ckpt = Path(args.detector) if args.detector else default_checkpoint()
-        from spikefuse.detect.infer import DEFAULT_SCORE_THRESHOLD
-
         detect = FrameDetector.from_checkpoint(
             ckpt, verifier=args.verifier, score_threshold=DEFAULT_SCORE_THRESHOLD
             if args.score_threshold is None else args.score_threshold)
