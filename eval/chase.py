@@ -54,14 +54,13 @@ def parse_fusion_overrides(items: list[str]) -> dict:
 
     Returns:
         The overrides, checked by applying them to the chase's default fusion
-        (``ChaseConfig().fusion``, as the chases do).
+        (:func:`effective_fusion`, as the chases do).
 
     Raises:
         ValueError: for an item without ``=``, an unknown field, a field the chase sets
             itself (``miss_resets_suspicion``: use its flag) or a value FusionConfig rejects.
     """
     from spikefuse.fusion.tracker import FusionConfig
-    from spikefuse.sim.chase import ChaseConfig
 
     names = {f.name for f in dataclasses.fields(FusionConfig)}
     out: dict = {}
@@ -79,10 +78,7 @@ def parse_fusion_overrides(items: list[str]) -> dict:
             out[key] = json.loads(text)
         except json.JSONDecodeError:
             out[key] = text
-    try:
-        dataclasses.replace(ChaseConfig().fusion, **out)
-    except TypeError as exc:
-        raise ValueError(f"--fusion: {exc}") from exc
+    effective_fusion(out, miss_resets_suspicion=False)
     return out
 
 
@@ -195,7 +191,7 @@ def check_settings(args: argparse.Namespace, size: tuple[int, int], fusion: dict
     Raises:
         ValueError: naming the bad setting (world, trajectory, speed, distance, latency …).
     """
-    from spikefuse.detect.infer import DEFAULT_SCORE_THRESHOLD
+    from spikefuse.detect.infer import DEFAULT_SCORE_THRESHOLD, check_score_threshold
     from spikefuse.sim.chase import ChaseConfig
     from spikefuse.sim.simulate import SimConfig
     from spikefuse.sim.trajectories import TrajectoryConfig
@@ -204,8 +200,7 @@ def check_settings(args: argparse.Namespace, size: tuple[int, int], fusion: dict
 
     if args.cnn_latency_ms is not None and not args.cnn_latency_ms > 0:
         raise ValueError(f"--cnn-latency-ms must be > 0; got {args.cnn_latency_ms}")
-    if not 0.0 <= args.score_threshold <= 1.0:
-        raise ValueError(f"--score-threshold must be in [0, 1]; got {args.score_threshold}")
+    check_score_threshold(args.score_threshold, "--score-threshold")
     if args.oracle and args.score_threshold != DEFAULT_SCORE_THRESHOLD:
         raise ValueError("--score-threshold is the detector's; the oracle has none")
     for world in args.worlds:
@@ -376,17 +371,16 @@ def main(argv: list[str] | None = None) -> int:
     table = format_rows(summary, cols)
     pairs = paired_in_view([r for r in rows if r["mode"] == "cnn"],
                            [r for r in rows if r["mode"] == "fused"])
+    print(table)
     paired = ""
     if pairs:
+        paired_table = format_rows(pairs, PAIRED_COLUMNS)
+        print(f"fused against CNN-only, run by run (same prey path):\n{paired_table}")
         paired = (
             "\n\nTime in view, fused against CNN-only run by run (same world, trajectory and "
             "seed): runs fused kept the prey in view longer / shorter / as long, the mean "
             "difference (share of a run) and the two-sided sign test's p on longer against "
-            f"shorter.\n\n```\n{format_rows(pairs, PAIRED_COLUMNS)}\n```")
-    print(table)
-    if pairs:
-        print("fused against CNN-only, run by run (same prey path):")
-        print(format_rows(pairs, PAIRED_COLUMNS))
+            f"shorter.\n\n```\n{paired_table}\n```")
     _figures(out, plots)
     (out / "summary.md").write_text(
         f"# Chase protocol\n\n{len(rows)} chases, {args.seconds:g} s each, {w}×{h}, CNN "

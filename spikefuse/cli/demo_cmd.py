@@ -98,10 +98,12 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--cnn-latency-ms must be > 0")
     if args.oracle and args.detector is not None:
         raise ValueError("--oracle and --detector exclude each other")
-    if args.score_threshold is not None and not 0.0 <= args.score_threshold <= 1.0:
-        raise ValueError(f"--score-threshold must be in [0, 1]; got {args.score_threshold}")
-    if args.oracle and args.score_threshold is not None:
-        raise ValueError("--score-threshold is the detector's; the oracle has none")
+    if args.score_threshold is not None:
+        from spikefuse.detect.infer import check_score_threshold
+
+        check_score_threshold(args.score_threshold, "--score-threshold")
+        if args.oracle:
+            raise ValueError("--score-threshold is the detector's; the oracle has none")
     sim = SimConfig(world=args.world, seconds=float(args.seconds), width=width, height=height,
                     trajectory=TrajectoryConfig(kind=args.trajectory,
                                                 speed_m_s=float(args.prey_speed),

@@ -34,6 +34,17 @@ DEFAULT_VERIFIER = DEFAULT_CHECKPOINT.parent / "verifier_default.pt"
 DEFAULT_SCORE_THRESHOLD = 0.5
 """A frame has a drone iff its top drone score is at least this (:class:`FrameDetector`)."""
 
+
+def check_score_threshold(value: float, name: str = "score_threshold") -> float:
+    """``value`` as a score threshold (finite, in [0, 1]).
+
+    Raises:
+        ValueError: naming ``name`` (e.g. the command-line flag) otherwise.
+    """
+    if not (np.isfinite(value) and 0.0 <= value <= 1.0):
+        raise ValueError(f"{name} must be in [0, 1]; got {value!r}")
+    return float(value)
+
 VERIFIER_COMMAND = ("python train/train_verifier.py --out runs/verifier2 && "
                     "python train/train_verifier.py --out runs/verifier3 --background-copies 2 && "
                     "python train/ensemble_verifiers.py runs/verifier2/verifier.pt "
@@ -138,14 +149,13 @@ class FrameDetector:
     def __init__(self, model: nn.Module, score_threshold: float = DEFAULT_SCORE_THRESHOLD,
                  threads: int | None = None, verifier: nn.Module | None = None,
                  top_k: int = 5, detector_weight: float = DETECTOR_SCORE_WEIGHT) -> None:
-        if not (np.isfinite(score_threshold) and 0.0 <= score_threshold <= 1.0):
-            raise ValueError(f"score_threshold must be in [0, 1]; got {score_threshold!r}")
+        score_threshold = check_score_threshold(score_threshold)
         if threads is not None and int(threads) < 1:
             raise ValueError(f"threads must be ≥ 1; got {threads!r}")
         if int(top_k) < 1:
             raise ValueError(f"top_k must be ≥ 1; got {top_k!r}")
         self.model = model.eval()
-        self.score_threshold = float(score_threshold)
+        self.score_threshold = score_threshold
         self.threads = threads
         self.verifier = None if verifier is None else verifier.eval()
         self.top_k = int(top_k)
@@ -203,4 +213,4 @@ class FrameDetector:
 
 __all__ = ["DEFAULT_CHECKPOINT", "DEFAULT_SCORE_THRESHOLD", "DEFAULT_VERIFIER", "DRONE_LABEL",
            "TRAIN_COMMAND", "VERIFIER_COMMAND", "FrameDetector", "best_drone_box",
-           "default_checkpoint", "resolve_verifier", "rgb_to_tensor"]
+           "check_score_threshold", "default_checkpoint", "resolve_verifier", "rgb_to_tensor"]

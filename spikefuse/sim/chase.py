@@ -324,11 +324,9 @@ class ChaseResult:
             :class:`~spikefuse.metrics.StreamReport`.
         in_view_fraction: share of the ground truth's samples (epoch edges and frames) with
             the prey in view: inside the field of view and not hidden behind the scene.
-        in_fov_fraction: share of the control ticks with the prey inside the field of view,
-            hidden or not (its amodal box overlaps the image): ``in_fov − in_view`` is, to the
-            sampling, the share it was hidden by the scene while in the field of view.
         in_fov: per control tick (the rows of ``predator_xy``), the prey inside the field of
-            view, bool ``(N,)``.
+            view, hidden or not (its amodal box overlaps the image), bool ``(N,)``; its share
+            is :attr:`in_fov_fraction`.
         escapes: times the prey stayed out of view for ≥ ``escape_s`` after having been seen.
         escaped_at_end: the run ended in such an escape.
         distance_t_s: times of the distance samples (s).
@@ -344,7 +342,6 @@ class ChaseResult:
     mode: str
     reports: dict[str, StreamReport]
     in_view_fraction: float
-    in_fov_fraction: float
     in_fov: np.ndarray
     escapes: int
     escaped_at_end: bool
@@ -355,6 +352,13 @@ class ChaseResult:
     cnn_runs: int
     fused_latency_ms: float
     seconds: float
+
+    @property
+    def in_fov_fraction(self) -> float:
+        """Share of the control ticks with the prey inside the field of view (``in_fov``),
+        NaN without ticks: ``in_fov_fraction − in_view_fraction`` is, to the sampling, the
+        share it was hidden by the scene while in the field of view."""
+        return float(self.in_fov.mean()) if self.in_fov.size else float("nan")
 
 
 def count_escapes(visible: np.ndarray, t_us: np.ndarray, escape_s: float) -> tuple[int, bool]:
@@ -434,8 +438,7 @@ def score_chase(controller: ChaseController, recording: Recording, sim_config: A
     n_out = n_epochs + len(tl.cnn_runs)
     return ChaseResult(
         mode=mode, reports=reports, in_view_fraction=float(visible.mean()) if visible.size
-        else float("nan"), in_fov_fraction=float(in_fov.mean()) if in_fov.size else float("nan"),
-        in_fov=in_fov, escapes=escapes, escaped_at_end=at_end,
+        else float("nan"), in_fov=in_fov, escapes=escapes, escaped_at_end=at_end,
         distance_t_s=np.asarray(truth.t_us) * 1e-6, distance_m=dist, predator_xy=pred_xy,
         prey_xy=prey_xy, cnn_runs=len(tl.cnn_runs),
         fused_latency_ms=fused_latency_us(total, n_out) / 1000.0, seconds=sim_config.seconds)

@@ -119,9 +119,10 @@ def paired_in_view(baseline: Sequence[dict[str, Any]], other: Sequence[dict[str,
         return out
 
     a, b = index(baseline, "baseline"), index(other, "compared")
+    common = sorted(a.keys() & b.keys())
     table = []
-    for world in sorted({k[0] for k in a.keys() & b.keys()}):
-        diffs = np.array([b[k] - a[k] for k in sorted(a.keys() & b.keys()) if k[0] == world])
+    for world in sorted({k[0] for k in common}):
+        diffs = np.array([b[k] - a[k] for k in common if k[0] == world])
         longer, shorter = int((diffs > tolerance).sum()), int((diffs < -tolerance).sum())
         table.append({"world": world, "pairs": int(diffs.size), "longer": longer,
                       "shorter": shorter, "equal": int(diffs.size) - longer - shorter,
