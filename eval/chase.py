@@ -15,7 +15,10 @@ shorter / equal, sign test),
 trajectory and seed) and ``accuracy_latency.png`` (Fig. 7-like, every run) are written.
 ``--jobs`` runs chases in parallel processes (each with one torch thread). The CNN is the
 shipped detector alone (``--verifier none``, the default here): with its verifier, trained on
-real videos, the CNN-only chases kept the prey in view less in the dense forest (README).
+real videos, the CNN-only chases kept the prey in view less in the dense forest (README); it
+finds a drone at a top score ≥ 0.4 (``--score-threshold``;
+:data:`~spikefuse.sim.chase_protocol.CHASE_SCORE_THRESHOLD`, chosen on other seeds' frames).
+Chases run through :func:`spikefuse.sim.chase_protocol.run_chase_jobs`, as the demo's.
 """
 
 from __future__ import annotations
@@ -24,25 +27,30 @@ import argparse
 import csv
 import dataclasses
 import json
-import math
 import sys
-import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
-
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from spikefuse.sim.chase_protocol import (  # noqa: E402
+    CHASE_SCORE_THRESHOLD,
+    PRE_RECORD_SCORE_THRESHOLD,
+    PROTOCOL_SEEDS,
+    PROTOCOL_TRAJECTORIES,
+    PROTOCOL_WORLDS,
+    SUMMARY_COLUMNS,
+    ChaseJob,
+    chase_fusion,
+    row_key,
+    run_chase_jobs,
+    summarize_chases,
+)
 from spikefuse.sim.chase_report import (  # noqa: E402
     PAIRED_COLUMNS,
     ROW_COLUMNS,
     format_rows,
     paired_in_view,
 )
-
-TRAJECTORIES = ("straight", "sinusoid", "zigzag", "escape")
-WORLDS = ("sparse-forest", "dense-forest")
 
 
 def parse_fusion_overrides(items: list[str]) -> dict:
@@ -82,106 +90,10 @@ def parse_fusion_overrides(items: list[str]) -> dict:
     return out
 
 
-def _one(job: dict) -> tuple[dict, dict]:
-    """Runs one chase in a worker; returns its row and plot data."""
-    import torch
-
-    from spikefuse.sim.chase import ChaseConfig, oracle_detector, run_chase
-    from spikefuse.sim.chase_report import chase_row, latency_accuracy_points
-    from spikefuse.sim.simulate import SimConfig
-    from spikefuse.sim.trajectories import TrajectoryConfig
-    from spikefuse.snn.config import FilterConfig
-
-    torch.set_num_threads(1)
-    if job["oracle"]:
-        detect, oracle = oracle_detector(seed=job["seed"]), True
-    else:
-        from spikefuse.detect.infer import FrameDetector
-
-        detect, oracle = FrameDetector.from_checkpoint(
-            job["detector"], score_threshold=job["score_threshold"],
-            verifier=job["verifier"]), False
-    sim = SimConfig(world=job["world"], seconds=job["seconds"], width=job["size"][0],
-                    height=job["size"][1], seed=job["seed"],
-                    trajectory=TrajectoryConfig(kind=job["trajectory"],
-                                                speed_m_s=job["prey_speed"],
-                                                start_distance_m=job["prey_distance"]))
-    fcfg = FilterConfig(width=sim.width, height=sim.height, epoch_us=sim.epoch_us,
-                        hist_bin=job["hist_bin"])
-    t0 = time.perf_counter()
-    fusion = dataclasses.replace(ChaseConfig().fusion,
-                                 miss_resets_suspicion=job["miss_resets_suspicion"],
-                                 **job["fusion"])
-    res, _, rec = run_chase(sim, ChaseConfig(mode=job["mode"], cnn_latency_ms=job["latency_ms"],
-                                             seed=job["seed"], fusion=fusion,
-                                             follow_rotation=job["follow_rotation"]),
-                            detect, oracle=oracle, filter_config=fcfg)
-    row = chase_row(res, world=job["world"], trajectory=job["trajectory"], seed=job["seed"])
-    row["wall_s"] = time.perf_counter() - t0
-    plot = {"points": latency_accuracy_points(res), "predator_xy": res.predator_xy,
-            "prey_xy": res.prey_xy, "distance_t_s": res.distance_t_s,
-            "distance_m": res.distance_m, "in_view": res.in_view_fraction,
-            "escapes": res.escapes}
-    return row, plot
-
-
-class _InProcess:
-    """A stand-in for the process pool with ``--jobs 1``: runs each job when its result is
-    asked for, in this process."""
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc) -> None:
-        return None
-
-    def submit(self, fn, job):
-        class _Lazy:
-            def result(self_inner):
-                return fn(job)
-
-        return _Lazy()
-
-
-def _key(row: dict) -> tuple:
-    return (row["world"], row["trajectory"], str(row["seed"]), row["mode"])
-
-
-def _summary(rows: list[dict]) -> list[dict]:
-    out = []
-    for world in sorted({r["world"] for r in rows}):
-        for mode in ("cnn", "fused"):
-            sel = [r for r in rows if r["world"] == world and r["mode"] == mode]
-            if not sel:
-                continue
-
-            def med(col: str, sel=sel) -> float:
-                v = np.array([float(r[col]) for r in sel], dtype=float)
-                v = v[np.isfinite(v)]
-                return float(np.median(v)) if v.size else float("nan")
-
-            fov = [float(r["in_fov"]) for r in sel if r.get("in_fov") not in (None, "")]
-            out.append({"world": world, "mode": mode, "runs": len(sel),
-                        "in_view": float(np.mean([float(r["in_view"]) for r in sel])),
-                        "in_fov": float(np.mean(fov)) if len(fov) == len(sel) else float("nan"),
-                        "runs_in_view_90": sum(float(r["in_view"]) >= 0.9 for r in sel),
-                        "escapes": sum(int(float(r["escapes"])) for r in sel),
-                        "accuracy": med("accuracy"), "tracking_accuracy":
-                        med("tracking_accuracy"), "throughput_hz": med("throughput_hz"),
-                        "median_latency_ms": med("median_latency_ms"),
-                        "fused_latency_ms": med("fused_latency_ms"),
-                        "min_distance_m": med("min_distance_m")})
-    return out
-
-
 def effective_fusion(overrides: dict, miss_resets_suspicion: bool, base=None) -> dict:
     """The fusion settings a chase runs with (``base``: ``ChaseConfig``'s default), as a dict
     for ``settings.json``: a folder's chases keep their meaning when the default changes."""
-    from spikefuse.sim.chase import ChaseConfig
-
-    base = ChaseConfig().fusion if base is None else base
-    return dataclasses.asdict(dataclasses.replace(
-        base, miss_resets_suspicion=miss_resets_suspicion, **overrides))
+    return dataclasses.asdict(chase_fusion(overrides, miss_resets_suspicion, base))
 
 
 def check_settings(args: argparse.Namespace, size: tuple[int, int], fusion: dict) -> None:
@@ -191,8 +103,7 @@ def check_settings(args: argparse.Namespace, size: tuple[int, int], fusion: dict
     Raises:
         ValueError: naming the bad setting (world, trajectory, speed, distance, latency …).
     """
-    from spikefuse.detect.infer import DEFAULT_SCORE_THRESHOLD, check_score_threshold
-    from spikefuse.sim.chase import ChaseConfig
+    from spikefuse.detect.infer import check_score_threshold
     from spikefuse.sim.simulate import SimConfig
     from spikefuse.sim.trajectories import TrajectoryConfig
     from spikefuse.sim.world import load_world
@@ -200,9 +111,10 @@ def check_settings(args: argparse.Namespace, size: tuple[int, int], fusion: dict
 
     if args.cnn_latency_ms is not None and not args.cnn_latency_ms > 0:
         raise ValueError(f"--cnn-latency-ms must be > 0; got {args.cnn_latency_ms}")
-    check_score_threshold(args.score_threshold, "--score-threshold")
-    if args.oracle and args.score_threshold != DEFAULT_SCORE_THRESHOLD:
-        raise ValueError("--score-threshold is the detector's; the oracle has none")
+    if args.score_threshold is not None:
+        check_score_threshold(args.score_threshold, "--score-threshold")
+        if args.oracle:
+            raise ValueError("--score-threshold is the detector's; the oracle has none")
     for world in args.worlds:
         load_world(world)
     for traj in args.trajectories:
@@ -210,18 +122,17 @@ def check_settings(args: argparse.Namespace, size: tuple[int, int], fusion: dict
                   trajectory=TrajectoryConfig(kind=traj, speed_m_s=args.prey_speed,
                                               start_distance_m=args.prey_distance))
     FilterConfig(width=size[0], height=size[1], hist_bin=args.hist_bin)
-    ChaseConfig(fusion=dataclasses.replace(ChaseConfig().fusion, **fusion))
+    chase_fusion(fusion)
 
 
 def main(argv: list[str] | None = None) -> int:
     from spikefuse.cli.inputs import finite_float
-    from spikefuse.detect.infer import DEFAULT_SCORE_THRESHOLD
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", default="out/chase", help="output folder (out/chase)")
-    p.add_argument("--worlds", nargs="+", default=list(WORLDS))
-    p.add_argument("--trajectories", nargs="+", default=list(TRAJECTORIES))
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--worlds", nargs="+", default=list(PROTOCOL_WORLDS))
+    p.add_argument("--trajectories", nargs="+", default=list(PROTOCOL_TRAJECTORIES))
+    p.add_argument("--seeds", type=int, nargs="+", default=list(PROTOCOL_SEEDS))
     p.add_argument("--modes", nargs="+", default=["cnn", "fused"], choices=("cnn", "fused",
                                                                              "snn"))
     p.add_argument("--seconds", type=finite_float, default=6.0, help="chase length (6 s)")
@@ -234,9 +145,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="the detector's second stage: none (the default here: the "
                    "verifier, trained on real videos, rejects many simulated "
                    "dense-forest drones), auto, or a verifier file")
-    p.add_argument("--score-threshold", type=finite_float, default=DEFAULT_SCORE_THRESHOLD,
+    p.add_argument("--score-threshold", type=finite_float, default=None,
                    help="the detector finds a drone when its top score is at least this "
-                        f"({DEFAULT_SCORE_THRESHOLD}, the detector's default)")
+                        f"(default {CHASE_SCORE_THRESHOLD}, the chase's: "
+                        "spikefuse.sim.chase_protocol.CHASE_SCORE_THRESHOLD)")
     p.add_argument("--cnn-latency-ms", type=finite_float, default=None,
                    help="CNN latency (default: the detector's, measured once here)")
     p.add_argument("--hist-bin", type=int, default=10,
@@ -261,12 +173,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.jobs < 1 or not args.seconds > 0:
         raise ValueError("--jobs must be ≥ 1 and --seconds > 0")
     check_settings(args, (w, h), fusion_overrides)
+    score_threshold = None if args.oracle else CHASE_SCORE_THRESHOLD \
+        if args.score_threshold is None else args.score_threshold
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 
     settings = {"seconds": args.seconds, "size": [w, h], "prey_speed": args.prey_speed,
                 "prey_distance": args.prey_distance, "detector": args.detector,
-                "verifier": args.verifier, "score_threshold": args.score_threshold,
+                "verifier": args.verifier, "score_threshold": score_threshold,
                 "oracle": args.oracle, "cnn_latency_ms": args.cnn_latency_ms,
                 "hist_bin": args.hist_bin, "miss_resets_suspicion": args.miss_resets_suspicion,
                 "fusion": fusion_overrides, "follow_rotation": args.follow_rotation,
@@ -285,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError(f"{csv_path} is not a results file of this script (columns "
                                  f"{old_fields}); use another --out")
             for row in reader:
-                done[_key(row)] = row
+                done[row_key(row)] = row
         fields = old_fields
     settings_path = out / "settings.json"
     measured = None
@@ -295,7 +209,9 @@ def main(argv: list[str] | None = None) -> int:
         old.setdefault("miss_resets_suspicion", False)  # folders written before the options
         old.setdefault("fusion", {})
         old.setdefault("follow_rotation", False)
-        old.setdefault("score_threshold", DEFAULT_SCORE_THRESHOLD)
+        # the oracle has no threshold; detector folders from before it was recorded ran at 0.5
+        old["score_threshold"] = None if old.get("oracle") else old.get(
+            "score_threshold", PRE_RECORD_SCORE_THRESHOLD)
         from spikefuse.fusion.tracker import FusionConfig
 
         old.setdefault("fusion_config", effective_fusion(  # before the SNN-trust check
@@ -305,7 +221,8 @@ def main(argv: list[str] | None = None) -> int:
         diff = sorted(k for k in settings if k != "fusion" and old.get(k) != settings[k])
         if diff:
             raise ValueError(f"{out} holds chases run with other settings ({', '.join(diff)}: "
-                             f"{ {k: old.get(k) for k in diff} }); use another --out")
+                             f"{ {k: old.get(k) for k in diff} }); use another --out, or run with "
+                             "the settings it holds")
     if args.cnn_latency_ms is not None:
         latency_ms, how = float(args.cnn_latency_ms), "given"
     elif args.oracle:
@@ -324,51 +241,35 @@ def main(argv: list[str] | None = None) -> int:
     print(f"CNN latency {latency_ms:.1f} ms ({how}); detector: "
           f"{'oracle' if args.oracle else args.detector or 'shipped default'}")
 
-    jobs = []
-    for world in args.worlds:
-        for traj in args.trajectories:
-            for seed in args.seeds:
-                for mode in args.modes:
-                    if (world, traj, str(seed), mode) in done:
-                        continue
-                    jobs.append({"world": world, "trajectory": traj, "seed": seed,
-                                 "mode": mode, "seconds": args.seconds, "size": (w, h),
-                                 "prey_speed": args.prey_speed,
-                                 "prey_distance": args.prey_distance, "oracle": args.oracle,
-                                 "detector": args.detector, "verifier": args.verifier,
-                                 "score_threshold": args.score_threshold,
-                                 "latency_ms": latency_ms,
-                                 "hist_bin": args.hist_bin,
-                                 "miss_resets_suspicion": args.miss_resets_suspicion,
-                                 "fusion": fusion_overrides,
-                                 "follow_rotation": args.follow_rotation})
+    jobs = [ChaseJob(world=world, trajectory=traj, seed=seed, mode=mode,
+                     latency_ms=latency_ms, seconds=args.seconds, size=(w, h),
+                     prey_speed_m_s=args.prey_speed, prey_distance_m=args.prey_distance,
+                     oracle=args.oracle, detector=args.detector, verifier=args.verifier,
+                     score_threshold=CHASE_SCORE_THRESHOLD if args.oracle else score_threshold,
+                     hist_bin=args.hist_bin,
+                     miss_resets_suspicion=args.miss_resets_suspicion, fusion=fusion_overrides,
+                     follow_rotation=args.follow_rotation)
+            for world in args.worlds for traj in args.trajectories for seed in args.seeds
+            for mode in args.modes if (world, traj, str(seed), mode) not in done]
     print(f"{len(jobs)} chases to run ({len(done)} already in {csv_path})")
-    plots: dict[tuple, dict] = {}
+    traces: dict[tuple, object] = {}
     new_file = not csv_path.exists()
     with csv_path.open("a", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
         if new_file:
             writer.writeheader()
-        with ProcessPoolExecutor(max_workers=args.jobs) if args.jobs > 1 else _InProcess() \
-                as pool:
-            futures = [pool.submit(_one, j) for j in jobs]
-            for k, fut in enumerate(as_completed(futures) if args.jobs > 1 else futures, 1):
-                row, plot = fut.result()
-                writer.writerow(row)
-                fh.flush()
-                done[_key(row)] = row
-                plots[_key(row)] = plot
-                print(f"[{k}/{len(jobs)}] {row['world']} {row['trajectory']} seed {row['seed']}"
-                      f" {row['mode']}: in view {row['in_view']:.0%}, escapes "
-                      f"{row['escapes']}, tracking {row['tracking_accuracy']:.3f} "
-                      f"({row['wall_s']:.0f} s)", flush=True)
+        for k, (job, row, trace) in enumerate(run_chase_jobs(jobs, args.jobs), 1):
+            writer.writerow(row)
+            fh.flush()
+            done[job.key] = row
+            traces[job.key] = trace
+            print(f"[{k}/{len(jobs)}] {row['world']} {row['trajectory']} seed {row['seed']}"
+                  f" {row['mode']}: in view {row['in_view']:.0%}, escapes "
+                  f"{row['escapes']}, tracking {row['tracking_accuracy']:.3f} "
+                  f"({row['wall_s']:.0f} s)", flush=True)
 
     rows = list(done.values())
-    summary = _summary(rows)
-    cols = ("world", "mode", "runs", "in_view", "in_fov", "runs_in_view_90", "escapes", "accuracy",
-            "tracking_accuracy", "throughput_hz", "median_latency_ms", "fused_latency_ms",
-            "min_distance_m")
-    table = format_rows(summary, cols)
+    table = format_rows(summarize_chases(rows), SUMMARY_COLUMNS)
     pairs = paired_in_view([r for r in rows if r["mode"] == "cnn"],
                            [r for r in rows if r["mode"] == "fused"])
     print(table)
@@ -381,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
             "seed): runs fused kept the prey in view longer / shorter / as long, the mean "
             "difference (share of a run) and the two-sided sign test's p on longer against "
             f"shorter.\n\n```\n{paired_table}\n```")
-    _figures(out, plots)
+    _figures(out, traces)
     (out / "summary.md").write_text(
         f"# Chase protocol\n\n{len(rows)} chases, {args.seconds:g} s each, {w}×{h}, CNN "
         f"latency {latency_ms:.1f} ms ({how}), detector "
@@ -394,50 +295,20 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _figures(out: Path, plots: dict[tuple, dict]) -> None:
-    """Fig. 6/7-like figures from the runs of this invocation (none when all were cached)."""
-    if not plots:
+def _figures(out: Path, traces: dict[tuple, object]) -> None:
+    """Fig. 6/7-like figures from the chases of this invocation (none when all were cached):
+    per world the paths and distances of its first trajectory and seed (sorted), and every
+    chase's accuracy against latency."""
+    from spikefuse.sim.chase_report import plot_accuracy_latency, plot_chase_cell, protocol_points
+
+    if not traces:
         return
-    import matplotlib
-
-    from spikefuse.sim.chase_report import plot_accuracy_latency
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    for world in sorted({k[0] for k in plots}):
-        keys = sorted(k for k in plots if k[0] == world)
-        first = (keys[0][1], keys[0][2])
-        sel = {k[3]: plots[k] for k in keys if (k[1], k[2]) == first}
-        fig, axes = plt.subplots(1, len(sel) + 1, figsize=(4.3 * (len(sel) + 1), 4))
-        for ax, (mode, d) in zip(axes[:-1], sel.items(), strict=False):
-            ax.plot(d["prey_xy"][:, 0], d["prey_xy"][:, 1], color="tab:red", label="prey")
-            ax.plot(d["predator_xy"][:, 0], d["predator_xy"][:, 1], color="tab:blue",
-                    label="predator")
-            ax.set_aspect("equal", adjustable="datalim")
-            ax.set_title(f"{mode}: in view {d['in_view']:.0%}, escapes {d['escapes']}")
-            ax.set_xlabel("east (m)")
-            ax.set_ylabel("north (m)")
-            ax.legend(fontsize=8)
-        for mode, d in sel.items():
-            axes[-1].plot(d["distance_t_s"], d["distance_m"], label=mode)
-        axes[-1].set_xlabel("time (s)")
-        axes[-1].set_ylabel("distance (m)")
-        axes[-1].legend()
-        fig.suptitle(f"{world}, {first[0]}, seed {first[1]}")
-        fig.tight_layout()
-        fig.savefig(out / f"paths_{world}.png", dpi=110)
-        plt.close(fig)
-    points: dict[str, list] = {"snn": [], "cnn": [], "fused": []}
-    for (_, _, _, mode), d in plots.items():
-        pts = d["points"]
-        points["snn"].append(pts["snn"])
-        if mode == "cnn":
-            points["cnn"].append(pts["cnn"])
-        if mode == "fused":
-            points["fused"].append(pts["fused"])
-    points = {k: [p for p in v if all(map(math.isfinite, p))] for k, v in points.items()}
-    plot_accuracy_latency(points, out / "accuracy_latency.png",
+    for world in sorted({k[0] for k in traces}):
+        keys = sorted(k for k in traces if k[0] == world)
+        first = keys[0][1:3]
+        plot_chase_cell({k[3]: traces[k] for k in keys if k[1:3] == first},
+                        out / f"paths_{world}.png", f"{world}, {first[0]}, seed {first[1]}")
+    plot_accuracy_latency(protocol_points(list(traces.values())), out / "accuracy_latency.png",
                           "chase protocol: accuracy vs latency")
 
 

@@ -215,6 +215,68 @@ def fused_latency_us(total_latency_us: float, n_outputs: int) -> float:
     return float(total_latency_us) / n_outputs if n_outputs else float("nan")
 
 
+def threshold_sweep(visible: np.ndarray, top_score: np.ndarray, centre_error_px: np.ndarray,
+                    thresholds: np.ndarray, radius_px: float = 50.0) -> list[dict[str, float]]:
+    """A detector's frame-level hits, wrong claims and misses at each score threshold.
+
+    A frame is a hit at threshold ``t`` when the target is visible, the top score is ≥ ``t``
+    and the top box's centre is within ``radius_px`` of the true centre; a wrong claim when the
+    top score is ≥ ``t`` and it is not a hit (target absent, or the box elsewhere); a miss when
+    the target is visible and it is not a hit.
+
+    Args:
+        visible: per frame, the target visible, bool ``(N,)``.
+        top_score: per frame, the detector's top drone score (0 without a box), ``(N,)``.
+        centre_error_px: per frame, the top box centre's distance to the true centre, px
+            (NaN when either is missing), ``(N,)``.
+        thresholds: the thresholds to try, ``(K,)``.
+        radius_px: the hit radius, px.
+
+    Returns:
+        Per threshold, ascending: ``threshold``, ``hits``, ``wrong_claims``, ``misses``,
+        ``recall`` (hits / visible frames, NaN without any) and ``f1``
+        (``2·hits / (2·hits + wrong_claims + misses)``, NaN when all three are 0).
+
+    Raises:
+        ValueError: for arrays of different lengths or a threshold outside [0, 1].
+    """
+    vis = np.asarray(visible, dtype=bool)
+    score = np.asarray(top_score, dtype=np.float64)
+    err = np.asarray(centre_error_px, dtype=np.float64)
+    if not vis.shape == score.shape == err.shape or vis.ndim != 1:
+        raise ValueError(f"visible {vis.shape}, top_score {score.shape} and centre_error_px "
+                         f"{err.shape} must be (N,) arrays of one length")
+    ts = np.sort(np.asarray(thresholds, dtype=np.float64).ravel())
+    if ts.size and not (np.all(np.isfinite(ts)) and ts[0] >= 0 and ts[-1] <= 1):
+        raise ValueError(f"thresholds must be in [0, 1]; got {ts.tolist()}")
+    near = vis & (np.nan_to_num(err, nan=np.inf) <= radius_px)
+    rows = []
+    for t in ts:
+        claimed = score >= t
+        hits = int((claimed & near).sum())
+        wrong = int(claimed.sum()) - hits
+        misses = int(vis.sum()) - hits
+        denom = 2 * hits + wrong + misses
+        rows.append({"threshold": float(t), "hits": hits, "wrong_claims": wrong,
+                     "misses": misses,
+                     "recall": hits / int(vis.sum()) if vis.any() else float("nan"),
+                     "f1": 2 * hits / denom if denom else float("nan")})
+    return rows
+
+
+def best_threshold(sweep: list[dict[str, float]]) -> dict[str, float]:
+    """The row of :func:`threshold_sweep` with the highest F1; of equal ones the highest
+    threshold (the fewest claims).
+
+    Raises:
+        ValueError: when no row has a finite F1.
+    """
+    rows = [r for r in sweep if np.isfinite(r["f1"])]
+    if not rows:
+        raise ValueError("no threshold has a finite F1 (no visible target and no claims)")
+    return max(rows, key=lambda r: (r["f1"], r["threshold"]))
+
+
 @dataclass(frozen=True)
 class StreamReport:
     """All metrics of one output stream (one row of the comparison tables).

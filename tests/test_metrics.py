@@ -91,3 +91,33 @@ def test_positions_must_be_n_by_2_and_ticks_whole_us():
         score_outputs(np.arange(3), np.zeros((2, 3)), np.ones(3, bool), truth)
     with pytest.raises(ValueError, match="tick_us"):
         tracking_accuracy(t, xy, found, truth, tick_us=0.5)
+
+
+def test_threshold_sweep_hand_computed():
+    from spikefuse.metrics import best_threshold, threshold_sweep
+
+    visible = np.array([1, 1, 1, 0, 0, 1], dtype=bool)
+    score = np.array([0.9, 0.45, 0.6, 0.7, 0.2, 0.3])
+    error = np.array([10.0, 20.0, 80.0, np.nan, np.nan, np.nan])  # the third box is elsewhere
+    rows = threshold_sweep(visible, score, error, np.array([0.5, 0.4, 0.8]), radius_px=50.0)
+    assert [r["threshold"] for r in rows] == [0.4, 0.5, 0.8]
+    # 0.4: claims 0.9 (hit), 0.45 (hit), 0.6 (elsewhere), 0.7 (absent): 2 hits, 2 wrong, 2 missed
+    assert {k: rows[0][k] for k in ("hits", "wrong_claims", "misses")} == \
+        {"hits": 2, "wrong_claims": 2, "misses": 2}
+    assert rows[0]["recall"] == 0.5 and rows[0]["f1"] == pytest.approx(4 / 8)
+    # 0.5: 1 hit (0.9), wrong 0.6 and 0.7, 3 missed: F1 2 / 7
+    assert (rows[1]["hits"], rows[1]["wrong_claims"], rows[1]["misses"]) == (1, 2, 3)
+    assert rows[1]["f1"] == pytest.approx(2 / 7)
+    # 0.8: 1 hit, nothing wrong, 3 missed: F1 2 / 5
+    assert rows[2]["f1"] == pytest.approx(2 / 5)
+    assert best_threshold(rows)["threshold"] == 0.4
+    # equal F1: the higher threshold (fewer claims)
+    assert best_threshold([{"threshold": 0.3, "f1": 0.5}, {"threshold": 0.6, "f1": 0.5},
+                           {"threshold": 0.9, "f1": float("nan")}])["threshold"] == 0.6
+    with pytest.raises(ValueError, match="no threshold"):
+        best_threshold(threshold_sweep(np.zeros(2, bool), np.zeros(2), np.full(2, np.nan),
+                                       np.array([0.5])))
+    with pytest.raises(ValueError, match="one length"):
+        threshold_sweep(visible, score[:3], error, np.array([0.5]))
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        threshold_sweep(visible, score, error, np.array([1.5]))

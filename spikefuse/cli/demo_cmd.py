@@ -1,16 +1,24 @@
-"""``spikefuse demo``: the built-in closed-loop chase, CNN-only against fused.
+"""``spikefuse demo``: the built-in closed-loop chase protocol at one seed, CNN-only against
+fused.
 
 1. Loads the shipped default detector (:func:`spikefuse.detect.infer.default_checkpoint`) and
-   measures its latency on this host at the sim's frame size (or takes ``--cnn-latency-ms``).
-2. Flies the same chase twice in a default world (sparse forest, a zigzagging prey): once
-   steering on the CNN alone (run at its maximum rate), once on the fusion (the SNN every
-   epoch, the CNN on the adaptive schedule with the on-demand trigger) — the simulator renders
-   the frames and emulates the events and IMU as the predator moves.
-3. Prints the comparison table (time with the prey in view and in the field of view, escapes,
-   distances, accuracy and tracking accuracy of the steering stream, throughput, latency) and
-   writes to the output folder: ``results.csv``, ``paths.png`` and ``distance.png`` (like the
-   paper's Fig. 6), ``accuracy_latency.png`` (like Fig. 7) and ``chase_fused.mp4`` (the fused
-   run's frames with events, SNN point, CNN box, fused point and suspicion).
+   measures its latency on this host at the sim's frame size, one thread as in the chases (or
+   takes ``--cnn-latency-ms``).
+2. Flies the protocol's chases for one seed (default 0): both forests × the four evasive
+   trajectories, each twice from the same start — once steering on the CNN alone (run at its
+   maximum rate), once on the fusion (the SNN every epoch, the CNN on the adaptive schedule
+   with the on-demand trigger) — in ``--jobs`` processes. The simulator renders the frames and
+   emulates the events and IMU as the predator moves. A single chase cannot show what the
+   comparison is about (in most chases both modes keep the prey in view all the time), so the
+   demo runs every cell of the protocol's first seed rather than a chosen one.
+3. Prints the protocol's table per forest (time with the prey in view and in the field of view,
+   escapes, accuracy and tracking accuracy of the steering stream, throughput, latency), fused
+   against CNN-only run by run, and the streams of the video's chase, and writes to the output
+   folder: ``results.csv`` (one row per chase), ``paths_<world>.png`` (like the paper's Fig. 6:
+   top-view paths and distance against time, the video's trajectory), ``accuracy_latency.png``
+   (like Fig. 7) and ``chase_fused.mp4`` (the fused chase of the last world and trajectory —
+   by default the dense forest's escape, the most cluttered world and the most evasive prey —
+   with events, SNN point, CNN box, fused point and suspicion).
 
 Every figure it prints is measured in the run. ``--oracle`` replaces the detector by the ground
 truth (a stand-in for trying the loop without a checkpoint; its CNN figures are not a
@@ -29,16 +37,20 @@ from spikefuse.cli.outputs import check_output_folder
 
 HELP = "the built-in closed-loop chase: CNN-only against fused, table, plots and video"
 
-_OUTPUTS = ("results.csv", "paths.png", "distance.png", "accuracy_latency.png",
-            "chase_fused.mp4")
+WORLDS = ("sparse-forest", "dense-forest")
+TRAJECTORIES = ("straight", "sinusoid", "zigzag", "escape")
+"""The protocol's forests and trajectories (``spikefuse.sim.chase_protocol``'s, spelled here so
+the parser does not import the simulator; a test checks they agree)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
-    parser.add_argument("--world", default="sparse-forest", help="world (sparse-forest)")
-    parser.add_argument("--trajectory", default="zigzag",
-                        choices=("straight", "sinusoid", "zigzag", "escape"),
-                        help="prey trajectory (zigzag)")
+    parser.add_argument("--worlds", "--world", nargs="+", default=list(WORLDS),
+                        help="worlds (the protocol's: sparse-forest dense-forest)")
+    parser.add_argument("--trajectories", "--trajectory", nargs="+", default=list(TRAJECTORIES),
+                        choices=TRAJECTORIES,
+                        help="prey trajectories (the protocol's four)")
+    parser.add_argument("--seed", type=int, default=0, help="the protocol seed to run (0)")
     parser.add_argument("--seconds", type=finite_float, default=4.0, help="chase length (4.0 s)")
     parser.add_argument("--size", default="320x240", help="camera WxH in px (320x240)")
     parser.add_argument("--prey-speed", type=finite_float, default=3.0, help="prey speed (3 m/s)")
@@ -53,13 +65,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "dense-forest drones), auto, or a verifier file")
     parser.add_argument("--score-threshold", type=finite_float, default=None,
                         help="the detector finds a drone when its top score is at least this "
-                        "(default: FrameDetector's, "
-                        "spikefuse.detect.infer.DEFAULT_SCORE_THRESHOLD)")
+                        "(default: the chase's, 0.4, "
+                        "spikefuse.sim.chase_protocol.CHASE_SCORE_THRESHOLD)")
     parser.add_argument("--cnn-latency-ms", type=finite_float, default=None,
                         help="CNN latency (default: the detector's, measured on this host)")
     parser.add_argument("--hist-bin", type=int, default=10,
                         help="the filter's layer-4 bin width in px (10)")
-    parser.add_argument("--seed", type=int, default=0, help="random seed (0)")
+    parser.add_argument("--jobs", type=int, default=2,
+                        help="parallel chase processes, one torch thread each (2)")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace the outputs of an earlier run in --out")
 
@@ -74,21 +87,31 @@ def _parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
-def run(args: argparse.Namespace) -> int:
-    import numpy as np
+def _outputs(worlds: list[str]) -> list[str]:
+    return ["results.csv", *(f"paths_{w}.png" for w in worlds), "accuracy_latency.png",
+            "chase_fused.mp4"]
 
-    from spikefuse.cli.outputs import mp4_writer
-    from spikefuse.sim.chase import ChaseConfig, oracle_detector, run_chase
+
+def run(args: argparse.Namespace) -> int:
+    from spikefuse.cli.outputs import staged_outputs
+    from spikefuse.sim.chase_protocol import (
+        CHASE_SCORE_THRESHOLD,
+        SUMMARY_COLUMNS,
+        ChaseJob,
+        run_chase_jobs,
+        summarize_chases,
+    )
     from spikefuse.sim.chase_report import (
-        chase_row,
+        PAIRED_COLUMNS,
         format_rows,
-        latency_accuracy_points,
+        paired_in_view,
         plot_accuracy_latency,
-        plot_distance,
-        plot_paths,
+        plot_chase_cell,
+        protocol_points,
     )
     from spikefuse.sim.simulate import SimConfig
     from spikefuse.sim.trajectories import TrajectoryConfig
+    from spikefuse.sim.world import load_world
     from spikefuse.snn.config import FilterConfig
 
     width, height = _parse_size(args.size)
@@ -96,6 +119,10 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--seconds must be in [0.5, 60]; got {args.seconds}")
     if args.cnn_latency_ms is not None and not args.cnn_latency_ms > 0:
         raise ValueError("--cnn-latency-ms must be > 0")
+    if args.seed < 0:
+        raise ValueError(f"--seed must be ≥ 0; got {args.seed}")
+    if args.jobs < 1:
+        raise ValueError(f"--jobs must be ≥ 1; got {args.jobs}")
     if args.oracle and args.detector is not None:
         raise ValueError("--oracle and --detector exclude each other")
     if args.score_threshold is not None:
@@ -104,119 +131,89 @@ def run(args: argparse.Namespace) -> int:
         check_score_threshold(args.score_threshold, "--score-threshold")
         if args.oracle:
             raise ValueError("--score-threshold is the detector's; the oracle has none")
-    sim = SimConfig(world=args.world, seconds=float(args.seconds), width=width, height=height,
-                    trajectory=TrajectoryConfig(kind=args.trajectory,
+    worlds = list(dict.fromkeys(args.worlds))
+    trajectories = list(dict.fromkeys(args.trajectories))
+    for world in worlds:
+        load_world(world)
+    sim = SimConfig(world=worlds[0], seconds=float(args.seconds), width=width, height=height,
+                    trajectory=TrajectoryConfig(kind=trajectories[0],
                                                 speed_m_s=float(args.prey_speed),
                                                 start_distance_m=float(args.prey_distance)),
                     seed=int(args.seed))
-    fcfg = FilterConfig(width=width, height=height, epoch_us=sim.epoch_us,
-                        hist_bin=int(args.hist_bin))
+    FilterConfig(width=width, height=height, epoch_us=sim.epoch_us, hist_bin=int(args.hist_bin))
     out = check_output_folder(Path(args.out), "the demo writes a folder")
-    out.mkdir(parents=True, exist_ok=True)
-    existing = [name for name in _OUTPUTS if (out / name).exists()]
+    names = _outputs(worlds)
+    existing = [name for name in names if (out / name).exists()]
     if existing and not args.overwrite:
         raise ValueError(f"{out} already holds {', '.join(existing)}; pass --overwrite to "
                          "replace them")
+    out.mkdir(parents=True, exist_ok=True)
     clock = time.perf_counter()
 
+    threshold = CHASE_SCORE_THRESHOLD if args.score_threshold is None else args.score_threshold
     if args.oracle:
-        detect, oracle, what = oracle_detector(), True, "ground truth (oracle stand-in)"
+        what = "ground truth (oracle stand-in)"
         latency_ms = 63.0 if args.cnn_latency_ms is None else float(args.cnn_latency_ms)
         how = "given" if args.cnn_latency_ms is not None else "assumed (oracle)"
     else:
-        from spikefuse.detect.infer import (
-            DEFAULT_SCORE_THRESHOLD,
-            FrameDetector,
-            default_checkpoint,
-        )
+        from spikefuse.detect.infer import FrameDetector, default_checkpoint
 
         ckpt = Path(args.detector) if args.detector else default_checkpoint()
-        detect = FrameDetector.from_checkpoint(
-            ckpt, verifier=args.verifier, score_threshold=DEFAULT_SCORE_THRESHOLD
-            if args.score_threshold is None else args.score_threshold)
-        oracle, what = False, f"{ckpt.name}"
+        what = f"{ckpt.name}, score threshold {threshold:g}"
         if args.cnn_latency_ms is None:
-            latency_ms = detect.measure_latency_ms((width, height))
-            how = "measured on this host"
+            latency_ms = FrameDetector.from_checkpoint(
+                ckpt, verifier=args.verifier, score_threshold=threshold, threads=1) \
+                .measure_latency_ms((width, height))
+            how = "measured on this host, 1 thread"
         else:
             latency_ms, how = float(args.cnn_latency_ms), "given"
     print(f"[1/3] detector: {what}; latency {latency_ms:.1f} ms ({how})")
 
-    results, rows, frames = {}, [], []
-    for mode in ("cnn", "fused"):
-        t0 = time.perf_counter()
-        on_frame = (lambda t, rgb: frames.append((t, rgb.copy()))) if mode == "fused" else None
-        res, ctl, rec = run_chase(sim, ChaseConfig(mode=mode, cnn_latency_ms=latency_ms,
-                                                   seed=args.seed),
-                                  detect, oracle=oracle, on_frame=on_frame, filter_config=fcfg)
-        results[mode] = res
-        rows.append(chase_row(res, world=args.world, trajectory=args.trajectory,
-                              seed=args.seed))
-        if mode == "fused":
-            fused_ctl, fused_rec = ctl, rec
-        print(f"[2/3] {mode:>5} chase: {args.seconds:g} s simulated in "
-              f"{time.perf_counter() - t0:.1f} s")
+    video_cell = (worlds[-1], trajectories[-1])
+    with staged_outputs(*(out / n for n in names)) as temps:
+        tmp = dict(zip(names, temps, strict=True))
+        jobs = [ChaseJob(world=world, trajectory=traj, seed=int(args.seed), mode=mode,
+                         latency_ms=latency_ms, seconds=float(args.seconds),
+                         size=(width, height), prey_speed_m_s=float(args.prey_speed),
+                         prey_distance_m=float(args.prey_distance), oracle=args.oracle,
+                         detector=None if args.oracle else str(ckpt), verifier=args.verifier,
+                         score_threshold=threshold, hist_bin=int(args.hist_bin),
+                         video_path=str(tmp["chase_fused.mp4"])
+                         if (world, traj) == video_cell and mode == "fused" else None)
+                for world in worlds for traj in trajectories for mode in ("cnn", "fused")]
+        rows, traces = [], {}
+        for k, (job, row, trace) in enumerate(run_chase_jobs(jobs, args.jobs), 1):
+            rows.append(row)
+            traces[job.key] = trace
+            print(f"[2/3] chase {k}/{len(jobs)}: {job.world}, {job.trajectory}, steering on "
+                  f"{job.mode}: in view {row['in_view']:.0%} ({args.seconds:g} s simulated in "
+                  f"{row['wall_s']:.1f} s)", flush=True)
+        order = {job.key: i for i, job in enumerate(jobs)}
+        rows.sort(key=lambda r: order[(r["world"], r["trajectory"], str(r["seed"]), r["mode"])])
+        with tmp["results.csv"].open("w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+        for world in worlds:
+            cell = (world, video_cell[1], str(args.seed))
+            plot_chase_cell({m: traces[(*cell, m)] for m in ("cnn", "fused")},
+                            tmp[f"paths_{world}.png"],
+                            f"{world}, {video_cell[1]} prey, seed {args.seed}")
+        plot_accuracy_latency(protocol_points(list(traces.values())),
+                              tmp["accuracy_latency.png"],
+                              f"chase protocol, seed {args.seed}: accuracy vs latency")
 
-    with (out / "results.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    title = f"{args.world}, {args.trajectory} prey, seed {args.seed}"
-    plot_paths(results, out / "paths.png", title)
-    plot_distance(results, out / "distance.png", title)
-    points = {k: [latency_accuracy_points(r)[k] for r in results.values()]
-              for k in ("snn", "cnn", "fused")}
-    points["cnn"] = [latency_accuracy_points(results["cnn"])["cnn"]]
-    points["fused"] = [latency_accuracy_points(results["fused"])["fused"]]
-    plot_accuracy_latency(points, out / "accuracy_latency.png", title)
-    _write_video(out / "chase_fused.mp4", frames, fused_ctl, fused_rec, mp4_writer, np)
-
-    print("[3/3] closed-loop chase, steering on CNN-only vs fused (measured in this run):")
-    print(format_rows(rows, ("mode", "in_view", "in_fov", "escapes", "min_distance_m",
-                             "final_distance_m", "accuracy", "tracking_accuracy",
-                             "throughput_hz", "median_latency_ms", "fused_latency_ms")))
-    print("streams of the fused run:")
-    print(format_rows([r.row() for r in results["fused"].reports.values()],
+    print(f"[3/3] closed-loop chases, steering on CNN-only vs fused, seed {args.seed} "
+          f"(measured in this run; in_view, in_fov: means over the chases, escapes: total, "
+          f"others: medians):")
+    print(format_rows(summarize_chases(rows), SUMMARY_COLUMNS))
+    print("fused against CNN-only, chase by chase (same prey path): time in view")
+    print(format_rows(paired_in_view([r for r in rows if r["mode"] == "cnn"],
+                                     [r for r in rows if r["mode"] == "fused"]),
+                      PAIRED_COLUMNS))
+    print(f"streams of the fused chase in the video ({video_cell[0]}, {video_cell[1]}):")
+    print(format_rows(traces[(*video_cell, str(args.seed), "fused")].streams,
                       ("stream", "outputs", "accuracy", "tracking_accuracy", "recall",
                        "throughput_hz", "median_latency_ms")))
-    print(f"wrote {', '.join(_OUTPUTS)} to {out}/ in {time.perf_counter() - clock:.1f} s")
+    print(f"wrote {', '.join(names)} to {out}/ in {time.perf_counter() - clock:.1f} s")
     return 0
-
-
-def _write_video(path: Path, frames, controller, recording, mp4_writer, np) -> None:
-    """The fused run's frames with its events and outputs drawn (see the module notes)."""
-    import cv2
-
-    if not frames:
-        return
-    tl = controller.timeline
-    snn, fused = tl.streams["snn"], tl.streams["fused"].arrays()
-    h, w = frames[0][1].shape[:2]
-    period = int(frames[1][0] - frames[0][0]) if len(frames) > 1 else 33_333
-    writer = mp4_writer(path, 1e6 / period, (w, h), path)
-    events = recording.events
-    try:
-        for t, rgb in frames:
-            img = (cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR) * 0.5).astype(np.uint8)
-            ev = events.slice_time(t - period, t) if hasattr(events, "slice_time") else None
-            if ev is not None and ev.size:
-                img[ev["y"], ev["x"]] = (255, 255, 255)
-            j = snn.latest_at(t)
-            if j >= 0 and snn.found[j]:
-                cv2.circle(img, (int(snn.position[j][0]), int(snn.position[j][1])), 6,
-                           (0, 255, 255), 1)
-            done = [r for r in tl.cnn_runs if r.available_t_us <= t]
-            if done and done[-1].found and done[-1].box is not None:
-                x0, y0, x1, y1 = (int(round(v)) for v in done[-1].box)
-                cv2.rectangle(img, (x0, y0), (x1, y1), (0, 255, 0), 2)
-            f = int(np.searchsorted(fused["t_us"], t, side="right") - 1)
-            if f >= 0 and fused["found"][f]:
-                x, y = fused["position"][f]
-                cv2.drawMarker(img, (int(x), int(y)), (0, 0, 255), cv2.MARKER_CROSS, 14, 2)
-            if f >= 0:
-                cv2.putText(img, f"{t / 1e6:5.2f} s  suspicion {int(fused['suspicion'][f])}",
-                            (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1,
-                            cv2.LINE_AA)
-            writer.write(img)
-    finally:
-        writer.release()

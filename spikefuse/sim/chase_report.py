@@ -1,5 +1,5 @@
-"""Chase results as table rows and figures like the paper's Fig. 6 (paths, distance) and Fig. 7
-(accuracy against latency of SNN-only, CNN-only and fused).
+"""Chase results as table rows, figures like the paper's Fig. 6 (paths, distance) and Fig. 7
+(accuracy against latency of SNN-only, CNN-only and fused), and an annotated video.
 
 Matplotlib is imported lazily, with the non-interactive ``Agg`` backend.
 """
@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -145,11 +146,60 @@ def _plt():
     return plt
 
 
-def plot_paths(results: dict[str, ChaseResult], path: str | Path, title: str = "") -> Path:
-    """Top view of predator and prey paths per mode (like Fig. 6A–D); returns ``path``."""
+@dataclass(frozen=True)
+class ChaseTrace:
+    """What the figures need of one chase, small enough to send back from a worker process.
+
+    The attribute names are :class:`~spikefuse.sim.chase.ChaseResult`'s.
+
+    Attributes:
+        mode: the steering stream.
+        in_view_fraction: share of the chase with the prey in view.
+        escapes: escapes (:func:`~spikefuse.sim.chase.count_escapes`).
+        predator_xy: predator positions per tick (m, world, top view), ``(N, 2)``.
+        prey_xy: prey positions at the same ticks, ``(N, 2)``.
+        distance_t_s: times of the distance samples, s.
+        distance_m: predator–prey distance per sample, m.
+        points: per stream ``(latency_ms, accuracy)`` (:func:`latency_accuracy_points`).
+        streams: per stream the :meth:`~spikefuse.metrics.StreamReport.row` (SNN, CNN, fused).
+    """
+
+    mode: str
+    in_view_fraction: float
+    escapes: int
+    predator_xy: np.ndarray
+    prey_xy: np.ndarray
+    distance_t_s: np.ndarray
+    distance_m: np.ndarray
+    points: dict[str, tuple[float, float]]
+    streams: list[dict[str, Any]]
+
+    @classmethod
+    def from_result(cls, result: ChaseResult) -> ChaseTrace:
+        return cls(mode=result.mode, in_view_fraction=result.in_view_fraction,
+                   escapes=result.escapes, predator_xy=result.predator_xy,
+                   prey_xy=result.prey_xy, distance_t_s=result.distance_t_s,
+                   distance_m=result.distance_m, points=latency_accuracy_points(result),
+                   streams=[r.row() for r in result.reports.values()])
+
+
+def plot_chase_cell(traces: dict[str, ChaseTrace | ChaseResult], path: str | Path,
+                    title: str = "") -> Path:
+    """One chase flown in several modes, like the paper's Fig. 6: top view of predator and
+    prey paths per mode (start marked) and the distance against time of all of them.
+
+    Args:
+        traces: per mode (e.g. ``"cnn"``, ``"fused"``) its :class:`ChaseTrace` or result.
+        path: the PNG to write.
+        title: the figure's title.
+
+    Returns:
+        ``path``.
+    """
     plt = _plt()
-    fig, axes = plt.subplots(1, len(results), figsize=(4.5 * len(results), 4.2), squeeze=False)
-    for ax, (name, r) in zip(axes[0], results.items(), strict=True):
+    n = len(traces)
+    fig, axes = plt.subplots(1, n + 1, figsize=(4.3 * (n + 1), 4), squeeze=False)
+    for ax, (name, r) in zip(axes[0][:n], traces.items(), strict=True):
         ax.plot(r.prey_xy[:, 0], r.prey_xy[:, 1], color="tab:red", label="prey")
         ax.plot(r.predator_xy[:, 0], r.predator_xy[:, 1], color="tab:blue", label="predator")
         ax.scatter(r.prey_xy[:1, 0], r.prey_xy[:1, 1], color="tab:red", marker="o")
@@ -159,6 +209,13 @@ def plot_paths(results: dict[str, ChaseResult], path: str | Path, title: str = "
         ax.set_ylabel("north (m)")
         ax.set_title(f"{name}: in view {r.in_view_fraction:.0%}, escapes {r.escapes}")
         ax.legend(loc="best", fontsize=8)
+    ax = axes[0][n]
+    for name, r in traces.items():
+        ax.plot(r.distance_t_s, r.distance_m, label=name)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("distance to prey (m)")
+    ax.legend()
+    ax.grid(alpha=0.3)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
@@ -167,22 +224,24 @@ def plot_paths(results: dict[str, ChaseResult], path: str | Path, title: str = "
     return Path(path)
 
 
-def plot_distance(results: dict[str, ChaseResult], path: str | Path, title: str = "") -> Path:
-    """Predator–prey distance against time per mode (like Fig. 6E–H); returns ``path``."""
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(6, 3.6))
-    for name, r in results.items():
-        ax.plot(r.distance_t_s, r.distance_m, label=name)
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("distance to prey (m)")
-    if title:
-        ax.set_title(title)
-    ax.legend()
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+def protocol_points(traces: Sequence[ChaseTrace]) -> dict[str, list[tuple[float, float]]]:
+    """Fig. 7's points over a set of chases: the SNN's of every chase (it runs in both modes),
+    the CNN's of the CNN-only chases, the fused stream's of the fused chases (non-finite
+    points left out).
+
+    Args:
+        traces: the chases.
+
+    Returns:
+        ``{"snn": [...], "cnn": [...], "fused": [...]}`` of ``(latency_ms, accuracy)``, ready
+        for :func:`plot_accuracy_latency`.
+    """
+    points: dict[str, list[tuple[float, float]]] = {"snn": [], "cnn": [], "fused": []}
+    for t in traces:
+        points["snn"].append(t.points["snn"])
+        if t.mode in ("cnn", "fused"):
+            points[t.mode].append(t.points[t.mode])
+    return {k: [p for p in v if all(map(math.isfinite, p))] for k, v in points.items()}
 
 
 def plot_accuracy_latency(points: dict[str, Sequence[tuple[float, float]]], path: str | Path,
@@ -227,6 +286,64 @@ def latency_accuracy_points(result: ChaseResult) -> dict[str, tuple[float, float
     return out
 
 
-__all__ = ["PAIRED_COLUMNS", "ROW_COLUMNS", "chase_row", "format_rows",
-           "latency_accuracy_points", "paired_in_view", "plot_accuracy_latency", "plot_distance",
-           "plot_paths", "sign_test_p"]
+def write_chase_video(path: str | Path, frames: Sequence[tuple[int, np.ndarray]],
+                      controller: Any, recording: Any) -> Path | None:
+    """A chase's frames with what the system saw drawn on them: the events of the last frame
+    period (white), the SNN's point (yellow circle), the latest CNN box available at the
+    frame's time (green), the fused point (red cross) and the suspicion score.
+
+    Args:
+        path: the mp4 to write.
+        frames: ``(t_us, rgb)`` per rendered frame (``run_chase``'s ``on_frame``), RGB uint8.
+        controller: the chase's :class:`~spikefuse.sim.chase.ChaseController`.
+        recording: the chase's recording (its events).
+
+    Returns:
+        ``path``, or ``None`` without frames (nothing written).
+
+    Raises:
+        ValueError: when OpenCV cannot write the file.
+    """
+    import cv2
+
+    from spikefuse.cli.outputs import mp4_writer
+
+    if not frames:
+        return None
+    tl = controller.timeline
+    snn, fused = tl.streams["snn"], tl.streams["fused"].arrays()
+    h, w = frames[0][1].shape[:2]
+    period = int(frames[1][0] - frames[0][0]) if len(frames) > 1 else 33_333
+    writer = mp4_writer(Path(path), 1e6 / period, (w, h), Path(path))
+    events = recording.events
+    try:
+        for t, rgb in frames:
+            img = (cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR) * 0.5).astype(np.uint8)
+            ev = events.slice_time(t - period, t) if hasattr(events, "slice_time") else None
+            if ev is not None and ev.size:
+                img[ev["y"], ev["x"]] = (255, 255, 255)
+            j = snn.latest_at(t)
+            if j >= 0 and snn.found[j]:
+                cv2.circle(img, (int(snn.position[j][0]), int(snn.position[j][1])), 6,
+                           (0, 255, 255), 1)
+            done = [r for r in tl.cnn_runs if r.available_t_us <= t]
+            if done and done[-1].found and done[-1].box is not None:
+                x0, y0, x1, y1 = (int(round(v)) for v in done[-1].box)
+                cv2.rectangle(img, (x0, y0), (x1, y1), (0, 255, 0), 2)
+            f = int(np.searchsorted(fused["t_us"], t, side="right") - 1)
+            if f >= 0 and fused["found"][f]:
+                x, y = fused["position"][f]
+                cv2.drawMarker(img, (int(x), int(y)), (0, 0, 255), cv2.MARKER_CROSS, 14, 2)
+            if f >= 0:
+                cv2.putText(img, f"{t / 1e6:5.2f} s  suspicion {int(fused['suspicion'][f])}",
+                            (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1,
+                            cv2.LINE_AA)
+            writer.write(img)
+    finally:
+        writer.release()
+    return Path(path)
+
+
+__all__ = ["PAIRED_COLUMNS", "ROW_COLUMNS", "ChaseTrace", "chase_row", "format_rows",
+           "latency_accuracy_points", "paired_in_view", "plot_accuracy_latency",
+           "plot_chase_cell", "protocol_points", "sign_test_p", "write_chase_video"]

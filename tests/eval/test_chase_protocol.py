@@ -233,14 +233,21 @@ def test_score_threshold_is_checked_recorded_and_resumed(tmp_path, chase_script,
             "--cnn-latency-ms", "30"]
     assert chase_script.main(args) == 0
     settings = json.loads((out / "settings.json").read_text())
-    assert settings["score_threshold"] == 0.5
+    assert settings["score_threshold"] == 0.4  # the chase's default, not the detector's 0.5
     with pytest.raises(ValueError, match="score_threshold"):
-        chase_script.main([*args, "--score-threshold", "0.4"])
-    del settings["score_threshold"]  # a folder from before the option: the default's
-    (out / "settings.json").write_text(json.dumps(settings))
+        chase_script.main([*args, "--score-threshold", "0.5"])
     capsys.readouterr()
-    assert chase_script.main(args) == 0
+    assert chase_script.main([*args, "--score-threshold", "0.4"]) == 0  # the same, spelled out
     assert "0 chases to run (1 already" in capsys.readouterr().out
+    # a folder from before the option ran at 0.5: resumed only at 0.5, with a hint
+    del settings["score_threshold"]
+    (out / "settings.json").write_text(json.dumps(settings))
+    with pytest.raises(ValueError, match=r"score_threshold.*0\.5.*the settings it holds"):
+        chase_script.main(args)
+    assert chase_script.main([*args, "--score-threshold", "0.5"]) == 0
+    assert "0 chases to run (1 already" in capsys.readouterr().out
+    with (out / "results.csv").open() as fh:
+        assert len(list(csv.DictReader(fh))) == 1
     # the threshold reaches the detector: at 1.0 it never finds the prey, at 0 whenever it
     # has a box
     recalls = {}
@@ -250,3 +257,18 @@ def test_score_threshold_is_checked_recorded_and_resumed(tmp_path, chase_script,
         with (folder / "results.csv").open() as fh:
             recalls[th] = float(next(csv.DictReader(fh))["cnn_recall"])
     assert recalls["1.0"] == 0.0 < recalls["0.0"]
+
+
+def test_oracle_folders_record_no_threshold_and_older_ones_resume(tmp_path, chase_script,
+                                                                   capsys):
+    args = ["--out", str(tmp_path), "--worlds", "sparse-forest", "--trajectories", "straight",
+            "--seeds", "0", "--seconds", "0.2", "--size", "96x72", "--oracle",
+            "--cnn-latency-ms", "30", "--modes", "cnn"]
+    assert chase_script.main(args) == 0
+    settings = json.loads((tmp_path / "settings.json").read_text())
+    assert settings["score_threshold"] is None
+    # oracle folders of session 12 recorded the detector's 0.5, which the oracle never used
+    (tmp_path / "settings.json").write_text(json.dumps({**settings, "score_threshold": 0.5}))
+    capsys.readouterr()
+    assert chase_script.main(args) == 0
+    assert "0 chases to run (1 already" in capsys.readouterr().out

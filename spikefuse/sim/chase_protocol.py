@@ -1,0 +1,245 @@
+"""The chase protocol: its chases as picklable jobs, run in worker processes, summarized per
+forest.
+
+The paper's protocol (section 3.1): four evasive trajectories × the sparse and the dense forest
+× three seeds, each chase flown twice from the same start — steering on the CNN alone and on
+the fusion. ``eval/chase.py`` runs it whole (and resumes it); ``spikefuse demo`` runs its first
+seed. Both build :class:`ChaseJob` s and call :func:`run_chase_jobs`, so a demo chase and the
+same protocol chase are the same computation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from spikefuse.sim.trajectories import TRAJECTORIES
+
+PROTOCOL_WORLDS = ("sparse-forest", "dense-forest")
+"""The protocol's forests, in the order they are run and reported."""
+
+PROTOCOL_TRAJECTORIES = TRAJECTORIES
+"""The protocol's evasive prey trajectories (``straight``, ``sinusoid``, ``zigzag``,
+``escape``)."""
+
+PROTOCOL_SEEDS = (0, 1, 2)
+"""The protocol's seeds (three per cell, as the paper's)."""
+
+CHASE_SCORE_THRESHOLD = 0.4
+"""The detector's score threshold in the chase (``eval/chase.py`` and ``spikefuse demo``).
+
+The shipped detector's scores on simulated frames run lower than on the real videos it was
+tuned on: over every frame of 16 CNN-only chases on seeds 10 and 11 (both forests, four
+trajectories, 544 frames) the threshold with the highest F1 (hit: the prey visible, top score
+≥ t, box centre within 50 px) was 0.40 (F1 0.875 against 0.821 at 0.50), and a confirmation on
+seeds 6–8, run before the change, kept it (README, "The detector's score threshold").
+:data:`spikefuse.detect.infer.DEFAULT_SCORE_THRESHOLD` (0.5) stays the detector's own default:
+it sets the real-video figures.
+"""
+
+PRE_RECORD_SCORE_THRESHOLD = 0.5
+"""The threshold of chase folders written before ``settings.json`` recorded one."""
+
+
+def chase_fusion(overrides: Mapping[str, Any], miss_resets_suspicion: bool = False,
+                 base: Any = None) -> Any:
+    """The fusion settings a chase runs with.
+
+    Args:
+        overrides: :class:`~spikefuse.fusion.FusionConfig` fields to change.
+        miss_resets_suspicion: the CNN-miss reset (its own flag in ``eval/chase.py``).
+        base: the settings they apply to; default :class:`~spikefuse.sim.chase.ChaseConfig`'s
+            (40 px radii, the SNN-trust check on).
+
+    Returns:
+        The :class:`~spikefuse.fusion.FusionConfig`.
+
+    Raises:
+        ValueError: for a value FusionConfig rejects; ``TypeError`` for an unknown field.
+    """
+    from spikefuse.sim.chase import ChaseConfig
+
+    base = ChaseConfig().fusion if base is None else base
+    return dataclasses.replace(base, miss_resets_suspicion=miss_resets_suspicion, **overrides)
+
+
+@dataclass(frozen=True)
+class ChaseJob:
+    """One chase of the protocol: everything a worker process needs to fly and score it.
+
+    Args:
+        world: the forest (:func:`~spikefuse.sim.world.load_world` name).
+        trajectory: the prey's trajectory (:data:`PROTOCOL_TRAJECTORIES`).
+        seed: the world's and trajectory's seed (the same prey path in both modes).
+        mode: the steering stream, ``"cnn"``, ``"fused"`` or ``"snn"``.
+        latency_ms: the CNN's latency per inference, ms (simulated time).
+        seconds: chase length, s.
+        size: camera ``(W, H)``, px.
+        prey_speed_m_s: prey speed, m/s.
+        prey_distance_m: prey start distance, m.
+        oracle: the ground truth stands in for the detector.
+        detector: a detector checkpoint (``None``: the shipped one).
+        verifier: the detector's second stage (``"none"``, ``"auto"`` or a file).
+        score_threshold: the detector's score threshold (ignored with ``oracle``).
+        hist_bin: the filter's layer-4 bin width, px.
+        miss_resets_suspicion: a CNN miss zeroes the suspicion.
+        fusion: :class:`~spikefuse.fusion.FusionConfig` overrides (:func:`chase_fusion`).
+        follow_rotation: :attr:`~spikefuse.sim.chase.ChaseConfig.follow_rotation`.
+        video_path: write the chase's annotated frames to this mp4 (``None``: no video).
+    """
+
+    world: str
+    trajectory: str
+    seed: int
+    mode: str
+    latency_ms: float
+    seconds: float = 4.0
+    size: tuple[int, int] = (320, 240)
+    prey_speed_m_s: float = 3.0
+    prey_distance_m: float = 6.0
+    oracle: bool = False
+    detector: str | None = None
+    verifier: str = "none"
+    score_threshold: float = CHASE_SCORE_THRESHOLD
+    hist_bin: int = 10
+    miss_resets_suspicion: bool = False
+    fusion: Mapping[str, Any] = field(default_factory=dict)
+    follow_rotation: bool = True
+    video_path: str | None = None
+
+    @property
+    def key(self) -> tuple[str, str, str, str]:
+        """``(world, trajectory, seed, mode)`` as in a results row (:func:`row_key`)."""
+        return (self.world, self.trajectory, str(self.seed), self.mode)
+
+
+def row_key(row: Mapping[str, Any]) -> tuple[str, str, str, str]:
+    """``(world, trajectory, seed, mode)`` of a results row (seed as text, as read from CSV)."""
+    return (str(row["world"]), str(row["trajectory"]), str(row["seed"]), str(row["mode"]))
+
+
+def run_chase_job(job: ChaseJob) -> tuple[dict[str, Any], Any]:
+    """Flies and scores one chase (in this process, one torch thread).
+
+    Args:
+        job: the chase.
+
+    Returns:
+        ``(row, trace)``: its :func:`~spikefuse.sim.chase_report.chase_row` (with ``wall_s``,
+        the seconds it took here) and its :class:`~spikefuse.sim.chase_report.ChaseTrace`.
+    """
+    import torch
+
+    from spikefuse.sim.chase import ChaseConfig, oracle_detector, run_chase
+    from spikefuse.sim.chase_report import ChaseTrace, chase_row, write_chase_video
+    from spikefuse.sim.simulate import SimConfig
+    from spikefuse.sim.trajectories import TrajectoryConfig
+    from spikefuse.snn.config import FilterConfig
+
+    torch.set_num_threads(1)
+    if job.oracle:
+        detect = oracle_detector(seed=job.seed)
+    else:
+        from spikefuse.detect.infer import FrameDetector
+
+        detect = FrameDetector.from_checkpoint(job.detector, score_threshold=job.score_threshold,
+                                               verifier=job.verifier)
+    sim = SimConfig(world=job.world, seconds=job.seconds, width=job.size[0],
+                    height=job.size[1], seed=job.seed,
+                    trajectory=TrajectoryConfig(kind=job.trajectory,
+                                                speed_m_s=job.prey_speed_m_s,
+                                                start_distance_m=job.prey_distance_m))
+    fcfg = FilterConfig(width=sim.width, height=sim.height, epoch_us=sim.epoch_us,
+                        hist_bin=job.hist_bin)
+    chase = ChaseConfig(mode=job.mode, cnn_latency_ms=job.latency_ms, seed=job.seed,
+                        fusion=chase_fusion(job.fusion, job.miss_resets_suspicion),
+                        follow_rotation=job.follow_rotation)
+    frames: list[tuple[int, np.ndarray]] = []
+    on_frame = (lambda t, rgb: frames.append((t, rgb.copy()))) if job.video_path else None
+    t0 = time.perf_counter()
+    res, controller, recording = run_chase(sim, chase, detect, oracle=job.oracle,
+                                           filter_config=fcfg, on_frame=on_frame)
+    row = chase_row(res, world=job.world, trajectory=job.trajectory, seed=job.seed)
+    row["wall_s"] = time.perf_counter() - t0
+    if job.video_path:
+        write_chase_video(job.video_path, frames, controller, recording)
+    return row, ChaseTrace.from_result(res)
+
+
+def run_chase_jobs(jobs: Sequence[ChaseJob], processes: int = 1
+                   ) -> Iterator[tuple[ChaseJob, dict[str, Any], Any]]:
+    """Runs chases, in ``processes`` worker processes (each one torch thread) or, with 1, here.
+
+    Args:
+        jobs: the chases.
+        processes: parallel processes (≥ 1).
+
+    Yields:
+        ``(job, row, trace)`` per chase as it finishes (in ``jobs`` order with 1 process).
+
+    Raises:
+        ValueError: for ``processes`` < 1.
+    """
+    if processes < 1:
+        raise ValueError(f"processes must be ≥ 1; got {processes}")
+    if processes == 1 or len(jobs) <= 1:
+        for job in jobs:
+            yield (job, *run_chase_job(job))
+        return
+    with ProcessPoolExecutor(max_workers=processes) as pool:
+        futures = {pool.submit(run_chase_job, job): job for job in jobs}
+        for fut in as_completed(futures):
+            yield (futures[fut], *fut.result())
+
+
+SUMMARY_COLUMNS = ("world", "mode", "runs", "in_view", "in_fov", "runs_in_view_90", "escapes",
+                   "accuracy", "tracking_accuracy", "throughput_hz", "median_latency_ms",
+                   "fused_latency_ms", "min_distance_m")
+"""Columns of :func:`summarize_chases`."""
+
+
+def summarize_chases(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Per forest and steering mode (CNN-only first): the protocol's table.
+
+    Args:
+        rows: results rows (:func:`~spikefuse.sim.chase_report.chase_row`, or read back from
+            ``results.csv``, values as text).
+
+    Returns:
+        One dict per (world, mode) with :data:`SUMMARY_COLUMNS`: ``in_view`` and ``in_fov``
+        are means over the runs (``in_fov`` NaN when a row lacks it: written before the
+        column), ``runs_in_view_90`` and ``escapes`` counts, the others medians over runs
+        (NaNs left out).
+    """
+    rows = list(rows)
+    out = []
+    for world in sorted({str(r["world"]) for r in rows}):
+        for mode in ("cnn", "fused", "snn"):
+            sel = [r for r in rows if str(r["world"]) == world and r["mode"] == mode]
+            if not sel:
+                continue
+
+            def med(col: str, sel=sel) -> float:
+                v = np.array([float(r[col]) for r in sel], dtype=float)
+                v = v[np.isfinite(v)]
+                return float(np.median(v)) if v.size else float("nan")
+
+            fov = [float(r["in_fov"]) for r in sel if r.get("in_fov") not in (None, "")]
+            out.append({"world": world, "mode": mode, "runs": len(sel),
+                        "in_view": float(np.mean([float(r["in_view"]) for r in sel])),
+                        "in_fov": float(np.mean(fov)) if len(fov) == len(sel) else float("nan"),
+                        "runs_in_view_90": sum(float(r["in_view"]) >= 0.9 for r in sel),
+                        "escapes": sum(int(float(r["escapes"])) for r in sel),
+                        **{c: med(c) for c in SUMMARY_COLUMNS[7:]}})
+    return out
+
+
+__all__ = ["CHASE_SCORE_THRESHOLD", "PRE_RECORD_SCORE_THRESHOLD", "PROTOCOL_SEEDS",
+           "PROTOCOL_TRAJECTORIES", "PROTOCOL_WORLDS", "SUMMARY_COLUMNS", "ChaseJob",
+           "chase_fusion", "row_key", "run_chase_job", "run_chase_jobs", "summarize_chases"]

@@ -1,0 +1,59 @@
+"""``spikefuse demo``: the protocol's chases at one seed, end to end (oracle CNN, tiny)."""
+
+from __future__ import annotations
+
+import csv
+
+import cv2
+
+from spikefuse.cli import main
+
+ARGS = ["demo", "--oracle", "--seconds", "0.5", "--size", "96x72", "--cnn-latency-ms", "30",
+        "--worlds", "sparse-forest", "dense-forest", "--trajectories", "straight", "escape",
+        "--jobs", "1"]
+
+
+def test_demo_runs_the_cells_writes_its_outputs_and_keeps_them(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main([*ARGS, "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    names = ["results.csv", "paths_sparse-forest.png", "paths_dense-forest.png",
+             "accuracy_latency.png", "chase_fused.mp4"]
+    assert sorted(p.name for p in out.iterdir()) == sorted(names)  # no temporary left
+    with (out / "results.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [(r["world"], r["trajectory"], r["mode"]) for r in rows] == [
+        (w, t, m) for w in ("sparse-forest", "dense-forest") for t in ("straight", "escape")
+        for m in ("cnn", "fused")]
+    assert {r["seed"] for r in rows} == {"0"}
+    # the table: per forest and mode the mean time in view of its two chases
+    for world in ("sparse-forest", "dense-forest"):
+        for mode in ("cnn", "fused"):
+            mean = sum(float(r["in_view"]) for r in rows
+                       if r["world"] == world and r["mode"] == mode) / 2
+            line = next(x for x in printed.splitlines()
+                        if x.split()[:3] == [world, mode, "2"])
+            assert float(line.split()[3]) == round(mean, 3)
+    assert "streams of the fused chase in the video (dense-forest, escape)" in printed
+    cap = cv2.VideoCapture(str(out / "chase_fused.mp4"))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) >= 12  # 30 fps × 0.5 s
+    cap.release()
+    # a second run does not replace them without --overwrite
+    before = {n: (out / n).read_bytes() for n in names}
+    assert main([*ARGS, "--out", str(out)]) == 1
+    assert "pass --overwrite" in capsys.readouterr().err
+    assert {n: (out / n).read_bytes() for n in names} == before
+    assert main([*ARGS, "--out", str(out), "--overwrite", "--worlds", "sparse-forest"]) == 0
+    with (out / "results.csv").open() as fh:
+        assert {r["world"] for r in csv.DictReader(fh)} == {"sparse-forest"}
+
+
+def test_demo_refuses_bad_settings_before_writing(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main([*ARGS, "--jobs", "0", "--out", str(out)]) == 1
+    assert "--jobs must be ≥ 1" in capsys.readouterr().err
+    assert main([*ARGS, "--seed", "-2", "--out", str(out)]) == 1
+    assert "--seed must be ≥ 0" in capsys.readouterr().err
+    assert main([*ARGS, "--worlds", "moon", "--out", str(out)]) == 1
+    assert "unknown world 'moon'" in capsys.readouterr().err
+    assert not out.exists()

@@ -1,0 +1,122 @@
+"""spikefuse.sim.chase_protocol: jobs, their runner and the per-forest summary."""
+
+from __future__ import annotations
+
+import dataclasses
+import pickle
+
+import cv2
+import numpy as np
+import pytest
+
+from spikefuse.sim.chase_protocol import (
+    CHASE_SCORE_THRESHOLD,
+    PROTOCOL_TRAJECTORIES,
+    PROTOCOL_WORLDS,
+    SUMMARY_COLUMNS,
+    ChaseJob,
+    chase_fusion,
+    row_key,
+    run_chase_jobs,
+    summarize_chases,
+)
+from spikefuse.sim.chase_report import ChaseTrace, protocol_points
+
+TIMED = ("wall_s", "median_latency_ms", "fused_latency_ms")
+"""Row columns with this host's measured SNN latency or wall time in them."""
+
+TINY = {"seconds": 0.3, "size": (96, 72), "oracle": True, "latency_ms": 30.0}
+
+
+def _row(world, mode, in_view, escapes=0, accuracy=1.0, in_fov=1.0, **more):
+    row = {"world": world, "trajectory": "zigzag", "seed": 0, "mode": mode,
+           "in_view": in_view, "in_fov": in_fov, "escapes": escapes, "accuracy": accuracy}
+    row.update({c: more.get(c, 0.0) for c in SUMMARY_COLUMNS[8:]})
+    return row
+
+
+def test_summary_hand_computed():
+    rows = [_row("sparse", "cnn", 1.0, accuracy=0.5), _row("sparse", "cnn", 0.8, escapes=1,
+                                                           accuracy=0.7),
+            _row("sparse", "cnn", 0.3, escapes=2, accuracy=float("nan")),
+            _row("sparse", "fused", "1.0", in_fov="", accuracy="0.9"),  # as read from a CSV
+            _row("dense", "fused", 0.95)]
+    table = summarize_chases(rows)
+    assert [(t["world"], t["mode"]) for t in table] == [("dense", "fused"), ("sparse", "cnn"),
+                                                       ("sparse", "fused")]
+    cnn = table[1]
+    assert cnn["runs"] == 3
+    assert cnn["in_view"] == pytest.approx(0.7)  # mean
+    assert cnn["runs_in_view_90"] == 1
+    assert cnn["escapes"] == 3
+    assert cnn["accuracy"] == pytest.approx(0.6)  # median without the NaN
+    assert cnn["in_fov"] == 1.0
+    assert np.isnan(table[2]["in_fov"])  # a row without the column: no mean over the others
+    assert table[2]["accuracy"] == pytest.approx(0.9)
+    assert set(SUMMARY_COLUMNS) <= set(cnn)
+
+
+def test_chase_fusion_applies_overrides_to_the_chase_default():
+    f = chase_fusion({"snn_radius_px": 25.0}, miss_resets_suspicion=True)
+    assert (f.snn_radius_px, f.anchor_radius_px, f.trust_window, f.miss_resets_suspicion) == \
+        (25.0, 40.0, 4, True)
+    base = dataclasses.replace(f, trust_window=0, trust_min_agreements=0)
+    assert chase_fusion({}, base=base).trust_window == 0
+    with pytest.raises(TypeError):
+        chase_fusion({"no_such_field": 1})
+    with pytest.raises(ValueError, match="trust_min_agreements"):
+        chase_fusion({"trust_min_agreements": 5})
+
+
+def test_job_key_matches_its_row_and_the_job_pickles():
+    job = ChaseJob(world="dense-forest", trajectory="escape", seed=3, mode="fused",
+                   latency_ms=100.0)
+    assert job.key == row_key({"world": "dense-forest", "trajectory": "escape", "seed": "3",
+                               "mode": "fused"})
+    assert pickle.loads(pickle.dumps(job)) == job
+    assert job.score_threshold == CHASE_SCORE_THRESHOLD == 0.4
+
+
+def test_workers_and_this_process_fly_the_same_chases(tmp_path):
+    jobs = [ChaseJob(world="sparse-forest", trajectory="zigzag", seed=1, mode=mode, **TINY,
+                     video_path=str(tmp_path / "fused.mp4") if mode == "fused" else None)
+            for mode in ("cnn", "fused")]
+    here = {job.key: (row, trace) for job, row, trace in run_chase_jobs(jobs, processes=1)}
+    assert [k[3] for k in here] == ["cnn", "fused"]  # in job order with one process
+    cap = cv2.VideoCapture(str(tmp_path / "fused.mp4"))
+    n_frames = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    cap.release()
+    assert n_frames >= 8  # 30 fps × 0.3 s
+    (tmp_path / "fused.mp4").unlink()
+    pooled = {job.key: (row, trace) for job, row, trace in run_chase_jobs(jobs, processes=2)}
+    assert pooled.keys() == here.keys()
+    for key, (row, trace) in here.items():
+        other_row, other_trace = pooled[key]
+        assert {k: v for k, v in row.items() if k not in TIMED} == \
+            {k: v for k, v in other_row.items() if k not in TIMED}
+        np.testing.assert_array_equal(trace.predator_xy, other_trace.predator_xy)
+        assert trace.mode == key[3]
+        assert trace.in_view_fraction == row["in_view"]
+        assert [s["stream"] for s in trace.streams] == ["snn", "cnn", "fused"]
+    assert (tmp_path / "fused.mp4").stat().st_size > 0  # the worker wrote it again
+    with pytest.raises(ValueError, match="processes"):
+        list(run_chase_jobs(jobs, processes=0))
+
+
+def test_protocol_points_take_each_stream_from_the_chases_it_steered():
+    def trace(mode, snn, cnn, fused):
+        z = np.zeros((1, 2))
+        return ChaseTrace(mode=mode, in_view_fraction=1.0, escapes=0, predator_xy=z,
+                          prey_xy=z, distance_t_s=np.zeros(1), distance_m=np.zeros(1),
+                          points={"snn": snn, "cnn": cnn, "fused": fused}, streams=[])
+
+    pts = protocol_points([trace("cnn", (1.0, 0.2), (100.0, 1.0), (9.0, 0.0)),
+                           trace("fused", (1.5, float("nan")), (120.0, 0.9), (4.0, 0.8))])
+    assert pts == {"snn": [(1.0, 0.2)], "cnn": [(100.0, 1.0)], "fused": [(4.0, 0.8)]}
+
+
+def test_the_demo_spells_the_protocol_as_this_module():
+    from spikefuse.cli import demo_cmd
+
+    assert demo_cmd.WORLDS == PROTOCOL_WORLDS
+    assert demo_cmd.TRAJECTORIES == PROTOCOL_TRAJECTORIES
