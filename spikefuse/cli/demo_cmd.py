@@ -35,7 +35,7 @@ from pathlib import Path
 from spikefuse.cli.inputs import finite_float
 from spikefuse.cli.outputs import check_output_folder
 
-HELP = "the built-in closed-loop chase: CNN-only against fused, table, plots and video"
+HELP = "the built-in closed-loop chases (the protocol at one seed): CNN-only against fused"
 
 WORLDS = ("sparse-forest", "dense-forest")
 TRAJECTORIES = ("straight", "sinusoid", "zigzag", "escape")
