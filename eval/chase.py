@@ -35,6 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from spikefuse.sim.chase_protocol import (  # noqa: E402
     CHASE_SCORE_THRESHOLD,
     PRE_RECORD_SCORE_THRESHOLD,
+    PROTOCOL_SECONDS,
     PROTOCOL_SEEDS,
     PROTOCOL_TRAJECTORIES,
     PROTOCOL_WORLDS,
@@ -135,7 +136,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=list(PROTOCOL_SEEDS))
     p.add_argument("--modes", nargs="+", default=["cnn", "fused"], choices=("cnn", "fused",
                                                                              "snn"))
-    p.add_argument("--seconds", type=finite_float, default=6.0, help="chase length (6 s)")
+    p.add_argument("--seconds", type=finite_float, default=PROTOCOL_SECONDS,
+                   help=f"chase length ({PROTOCOL_SECONDS:g} s, the protocol's)")
     p.add_argument("--size", default="320x240", help="camera WxH (320x240)")
     p.add_argument("--prey-speed", type=finite_float, default=3.0, help="m/s (3)")
     p.add_argument("--prey-distance", type=finite_float, default=6.0, help="start distance, m (6)")

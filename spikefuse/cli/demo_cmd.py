@@ -4,21 +4,22 @@ fused.
 1. Loads the shipped default detector (:func:`spikefuse.detect.infer.default_checkpoint`) and
    measures its latency on this host at the sim's frame size, one thread as in the chases (or
    takes ``--cnn-latency-ms``).
-2. Flies the protocol's chases for one seed (default 0): both forests × the four evasive
-   trajectories, each twice from the same start — once steering on the CNN alone (run at its
-   maximum rate), once on the fusion (the SNN every epoch, the CNN on the adaptive schedule
-   with the on-demand trigger) — in ``--jobs`` processes. The simulator renders the frames and
-   emulates the events and IMU as the predator moves. A single chase cannot show what the
-   comparison is about (in most chases both modes keep the prey in view all the time), so the
-   demo runs every cell of the protocol's first seed rather than a chosen one.
+2. Flies the protocol's chases for one seed (default 0; ``--seeds 0 1 2`` is the whole
+   protocol, three times as long): both forests × the four evasive trajectories, each twice
+   from the same start — once steering on the CNN alone (run at its maximum rate), once on the
+   fusion (the SNN every epoch, the CNN on the adaptive schedule with the on-demand trigger) —
+   in ``--jobs`` processes. The simulator renders the frames and emulates the events and IMU as
+   the predator moves. A single chase cannot show what the comparison is about (in most chases
+   both modes keep the prey in view all the time), so the demo runs every cell of a seed rather
+   than a chosen chase.
 3. Prints the protocol's table per forest (time with the prey in view and in the field of view,
    escapes, accuracy and tracking accuracy of the steering stream, throughput, latency), fused
    against CNN-only run by run, and the streams of the video's chase, and writes to the output
    folder: ``results.csv`` (one row per chase), ``paths_<world>.png`` (like the paper's Fig. 6:
    top-view paths and distance against time, the video's trajectory), ``accuracy_latency.png``
-   (like Fig. 7) and ``chase_fused.mp4`` (the fused chase of the last world and trajectory —
-   by default the dense forest's escape, the most cluttered world and the most evasive prey —
-   with events, SNN point, CNN box, fused point and suspicion).
+   (like Fig. 7) and ``chase_fused.mp4`` (the fused chase of the last world and trajectory at
+   the first seed — by default the dense forest's escape, the most cluttered world and the
+   most evasive prey — with events, SNN point, CNN box, fused point and suspicion).
 
 Every figure it prints is measured in the run. ``--oracle`` replaces the detector by the ground
 truth (a stand-in for trying the loop without a checkpoint; its CNN figures are not a
@@ -50,7 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trajectories", "--trajectory", nargs="+", default=list(TRAJECTORIES),
                         choices=TRAJECTORIES,
                         help="prey trajectories (the protocol's four)")
-    parser.add_argument("--seed", type=int, default=0, help="the protocol seed to run (0)")
+    parser.add_argument("--seeds", "--seed", type=int, nargs="+", default=[0],
+                        help="the protocol seeds to run (0; 0 1 2 is the whole protocol)")
     parser.add_argument("--seconds", type=finite_float, default=4.0, help="chase length (4.0 s)")
     parser.add_argument("--size", default="320x240", help="camera WxH in px (320x240)")
     parser.add_argument("--prey-speed", type=finite_float, default=3.0, help="prey speed (3 m/s)")
@@ -98,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
         CHASE_SCORE_THRESHOLD,
         SUMMARY_COLUMNS,
         ChaseJob,
+        row_key,
         run_chase_jobs,
         summarize_chases,
     )
@@ -119,8 +122,9 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--seconds must be in [0.5, 60]; got {args.seconds}")
     if args.cnn_latency_ms is not None and not args.cnn_latency_ms > 0:
         raise ValueError("--cnn-latency-ms must be > 0")
-    if args.seed < 0:
-        raise ValueError(f"--seed must be ≥ 0; got {args.seed}")
+    seeds = list(dict.fromkeys(args.seeds))
+    if min(seeds) < 0:
+        raise ValueError(f"--seeds must be ≥ 0; got {args.seeds}")
     if args.jobs < 1:
         raise ValueError(f"--jobs must be ≥ 1; got {args.jobs}")
     if args.oracle and args.detector is not None:
@@ -139,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
                     trajectory=TrajectoryConfig(kind=trajectories[0],
                                                 speed_m_s=float(args.prey_speed),
                                                 start_distance_m=float(args.prey_distance)),
-                    seed=int(args.seed))
+                    seed=seeds[0])
     FilterConfig(width=width, height=height, epoch_us=sim.epoch_us, hist_bin=int(args.hist_bin))
     out = check_output_folder(Path(args.out), "the demo writes a folder")
     names = _outputs(worlds)
@@ -169,18 +173,20 @@ def run(args: argparse.Namespace) -> int:
             latency_ms, how = float(args.cnn_latency_ms), "given"
     print(f"[1/3] detector: {what}; latency {latency_ms:.1f} ms ({how})")
 
-    video_cell = (worlds[-1], trajectories[-1])
+    video_cell = (worlds[-1], trajectories[-1], seeds[0])
+    seeds_text = f"seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}"
     with staged_outputs(*(out / n for n in names)) as temps:
         tmp = dict(zip(names, temps, strict=True))
-        jobs = [ChaseJob(world=world, trajectory=traj, seed=int(args.seed), mode=mode,
+        jobs = [ChaseJob(world=world, trajectory=traj, seed=seed, mode=mode,
                          latency_ms=latency_ms, seconds=float(args.seconds),
                          size=(width, height), prey_speed_m_s=float(args.prey_speed),
                          prey_distance_m=float(args.prey_distance), oracle=args.oracle,
                          detector=None if args.oracle else str(ckpt), verifier=args.verifier,
                          score_threshold=threshold, hist_bin=int(args.hist_bin),
                          video_path=str(tmp["chase_fused.mp4"])
-                         if (world, traj) == video_cell and mode == "fused" else None)
-                for world in worlds for traj in trajectories for mode in ("cnn", "fused")]
+                         if (world, traj, seed) == video_cell and mode == "fused" else None)
+                for world in worlds for traj in trajectories for seed in seeds
+                for mode in ("cnn", "fused")]
         rows, traces = [], {}
         for k, (job, row, trace) in enumerate(run_chase_jobs(jobs, args.jobs), 1):
             rows.append(row)
@@ -189,21 +195,21 @@ def run(args: argparse.Namespace) -> int:
                   f"{job.mode}: in view {row['in_view']:.0%} ({args.seconds:g} s simulated in "
                   f"{row['wall_s']:.1f} s)", flush=True)
         order = {job.key: i for i, job in enumerate(jobs)}
-        rows.sort(key=lambda r: order[(r["world"], r["trajectory"], str(r["seed"]), r["mode"])])
+        rows.sort(key=lambda r: order[row_key(r)])
         with tmp["results.csv"].open("w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=list(rows[0]))
             w.writeheader()
             w.writerows(rows)
         for world in worlds:
-            cell = (world, video_cell[1], str(args.seed))
+            cell = (world, video_cell[1], str(seeds[0]))
             plot_chase_cell({m: traces[(*cell, m)] for m in ("cnn", "fused")},
                             tmp[f"paths_{world}.png"],
-                            f"{world}, {video_cell[1]} prey, seed {args.seed}")
+                            f"{world}, {video_cell[1]} prey, seed {seeds[0]}")
         plot_accuracy_latency(protocol_points(list(traces.values())),
                               tmp["accuracy_latency.png"],
-                              f"chase protocol, seed {args.seed}: accuracy vs latency")
+                              f"chase protocol, {seeds_text}: accuracy vs latency")
 
-    print(f"[3/3] closed-loop chases, steering on CNN-only vs fused, seed {args.seed} "
+    print(f"[3/3] closed-loop chases, steering on CNN-only vs fused, {seeds_text} "
           f"(measured in this run; in_view, in_fov: means over the chases, escapes: total, "
           f"others: medians):")
     print(format_rows(summarize_chases(rows), SUMMARY_COLUMNS))
@@ -211,8 +217,9 @@ def run(args: argparse.Namespace) -> int:
     print(format_rows(paired_in_view([r for r in rows if r["mode"] == "cnn"],
                                      [r for r in rows if r["mode"] == "fused"]),
                       PAIRED_COLUMNS))
-    print(f"streams of the fused chase in the video ({video_cell[0]}, {video_cell[1]}):")
-    print(format_rows(traces[(*video_cell, str(args.seed), "fused")].streams,
+    print(f"streams of the fused chase in the video ({video_cell[0]}, {video_cell[1]}, seed "
+          f"{video_cell[2]}):")
+    print(format_rows(traces[(video_cell[0], video_cell[1], str(video_cell[2]), "fused")].streams,
                       ("stream", "outputs", "accuracy", "tracking_accuracy", "recall",
                        "throughput_hz", "median_latency_ms")))
     print(f"wrote {', '.join(names)} to {out}/ in {time.perf_counter() - clock:.1f} s")

@@ -175,6 +175,8 @@ def _annotated_frames(rec, result, fps: float):
     import cv2
     import numpy as np
 
+    from spikefuse.fusion.overlay import draw_streams
+
     streams = result.streams()
     snn, cnn_runs = streams["snn"], result.fused_timeline.cnn_runs
     fused = streams["fused"].arrays()
@@ -192,18 +194,7 @@ def _annotated_frames(rec, result, fps: float):
             on = ev["p"] > 0
             img[ev["y"][on], ev["x"][on]] = (255, 255, 255)
             img[ev["y"][~on], ev["x"][~on]] = (255, 128, 0)
-        j = snn.latest_at(t)
-        if j >= 0 and snn.found[j]:
-            x, y = snn.position[j]
-            cv2.circle(img, (int(x), int(y)), 6, (0, 255, 255), 1)
-        done = [r for r in cnn_runs if r.available_t_us <= t]
-        if done and done[-1].found and done[-1].box is not None:
-            x0, y0, x1, y1 = (int(round(v)) for v in done[-1].box)
-            cv2.rectangle(img, (x0, y0), (x1, y1), (0, 255, 0), 2)
-        f = int(np.searchsorted(fused["t_us"], t, side="right") - 1)
-        if f >= 0 and fused["found"][f]:
-            x, y = fused["position"][f]
-            cv2.drawMarker(img, (int(x), int(y)), (0, 0, 255), cv2.MARKER_CROSS, 14, 2)
+        f = draw_streams(img, t, snn, cnn_runs, fused)
         # suspicion trace over the last 2 s along the bottom
         lo = np.searchsorted(fused["t_us"], t - 2_000_000)
         trace = fused["suspicion"][lo:f + 1] if f >= 0 else np.zeros(0)

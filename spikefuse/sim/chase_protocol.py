@@ -31,6 +31,9 @@ PROTOCOL_TRAJECTORIES = TRAJECTORIES
 PROTOCOL_SEEDS = (0, 1, 2)
 """The protocol's seeds (three per cell, as the paper's)."""
 
+PROTOCOL_SECONDS = 4.0
+"""The length of each chase, s (every protocol figure in the README is for 4 s chases)."""
+
 CHASE_SCORE_THRESHOLD = 0.4
 """The detector's score threshold in the chase (``eval/chase.py`` and ``spikefuse demo``).
 
@@ -99,7 +102,7 @@ class ChaseJob:
     seed: int
     mode: str
     latency_ms: float
-    seconds: float = 4.0
+    seconds: float = PROTOCOL_SECONDS
     size: tuple[int, int] = (320, 240)
     prey_speed_m_s: float = 3.0
     prey_distance_m: float = 6.0
@@ -240,6 +243,7 @@ def summarize_chases(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-__all__ = ["CHASE_SCORE_THRESHOLD", "PRE_RECORD_SCORE_THRESHOLD", "PROTOCOL_SEEDS",
-           "PROTOCOL_TRAJECTORIES", "PROTOCOL_WORLDS", "SUMMARY_COLUMNS", "ChaseJob",
-           "chase_fusion", "row_key", "run_chase_job", "run_chase_jobs", "summarize_chases"]
+__all__ = ["CHASE_SCORE_THRESHOLD", "PRE_RECORD_SCORE_THRESHOLD", "PROTOCOL_SECONDS",
+           "PROTOCOL_SEEDS", "PROTOCOL_TRAJECTORIES", "PROTOCOL_WORLDS", "SUMMARY_COLUMNS",
+           "ChaseJob", "chase_fusion", "row_key", "run_chase_job", "run_chase_jobs",
+           "summarize_chases"]

@@ -307,6 +307,7 @@ def write_chase_video(path: str | Path, frames: Sequence[tuple[int, np.ndarray]]
     import cv2
 
     from spikefuse.cli.outputs import mp4_writer
+    from spikefuse.fusion.overlay import draw_streams
 
     if not frames:
         return None
@@ -322,18 +323,7 @@ def write_chase_video(path: str | Path, frames: Sequence[tuple[int, np.ndarray]]
             ev = events.slice_time(t - period, t) if hasattr(events, "slice_time") else None
             if ev is not None and ev.size:
                 img[ev["y"], ev["x"]] = (255, 255, 255)
-            j = snn.latest_at(t)
-            if j >= 0 and snn.found[j]:
-                cv2.circle(img, (int(snn.position[j][0]), int(snn.position[j][1])), 6,
-                           (0, 255, 255), 1)
-            done = [r for r in tl.cnn_runs if r.available_t_us <= t]
-            if done and done[-1].found and done[-1].box is not None:
-                x0, y0, x1, y1 = (int(round(v)) for v in done[-1].box)
-                cv2.rectangle(img, (x0, y0), (x1, y1), (0, 255, 0), 2)
-            f = int(np.searchsorted(fused["t_us"], t, side="right") - 1)
-            if f >= 0 and fused["found"][f]:
-                x, y = fused["position"][f]
-                cv2.drawMarker(img, (int(x), int(y)), (0, 0, 255), cv2.MARKER_CROSS, 14, 2)
+            f = draw_streams(img, t, snn, tl.cnn_runs, fused)
             if f >= 0:
                 cv2.putText(img, f"{t / 1e6:5.2f} s  suspicion {int(fused['suspicion'][f])}",
                             (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1,

@@ -34,7 +34,7 @@ def test_demo_runs_the_cells_writes_its_outputs_and_keeps_them(tmp_path, capsys)
             line = next(x for x in printed.splitlines()
                         if x.split()[:3] == [world, mode, "2"])
             assert float(line.split()[3]) == round(mean, 3)
-    assert "streams of the fused chase in the video (dense-forest, escape)" in printed
+    assert "streams of the fused chase in the video (dense-forest, escape, seed 0)" in printed
     cap = cv2.VideoCapture(str(out / "chase_fused.mp4"))
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) >= 12  # 30 fps × 0.5 s
     cap.release()
@@ -43,17 +43,22 @@ def test_demo_runs_the_cells_writes_its_outputs_and_keeps_them(tmp_path, capsys)
     assert main([*ARGS, "--out", str(out)]) == 1
     assert "pass --overwrite" in capsys.readouterr().err
     assert {n: (out / n).read_bytes() for n in names} == before
-    assert main([*ARGS, "--out", str(out), "--overwrite", "--worlds", "sparse-forest"]) == 0
+    assert main([*ARGS, "--out", str(out), "--overwrite", "--worlds", "sparse-forest",
+                 "--seeds", "0", "1"]) == 0
     with (out / "results.csv").open() as fh:
-        assert {r["world"] for r in csv.DictReader(fh)} == {"sparse-forest"}
+        rows = list(csv.DictReader(fh))
+    assert {(r["world"], r["seed"]) for r in rows} == {("sparse-forest", "0"),
+                                                      ("sparse-forest", "1")}
+    assert len(rows) == 8
+    assert "seeds 0, 1" in capsys.readouterr().out
 
 
 def test_demo_refuses_bad_settings_before_writing(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main([*ARGS, "--jobs", "0", "--out", str(out)]) == 1
     assert "--jobs must be ≥ 1" in capsys.readouterr().err
-    assert main([*ARGS, "--seed", "-2", "--out", str(out)]) == 1
-    assert "--seed must be ≥ 0" in capsys.readouterr().err
+    assert main([*ARGS, "--seeds", "1", "-2", "--out", str(out)]) == 1
+    assert "--seeds must be ≥ 0" in capsys.readouterr().err
     assert main([*ARGS, "--worlds", "moon", "--out", str(out)]) == 1
     assert "unknown world 'moon'" in capsys.readouterr().err
     assert not out.exists()

@@ -11,6 +11,8 @@ import pytest
 
 from spikefuse.sim.chase_protocol import (
     CHASE_SCORE_THRESHOLD,
+    PROTOCOL_SECONDS,
+    PROTOCOL_SEEDS,
     PROTOCOL_TRAJECTORIES,
     PROTOCOL_WORLDS,
     SUMMARY_COLUMNS,
@@ -116,7 +118,16 @@ def test_protocol_points_take_each_stream_from_the_chases_it_steered():
 
 
 def test_the_demo_spells_the_protocol_as_this_module():
+    import argparse
+
     from spikefuse.cli import demo_cmd
 
     assert demo_cmd.WORLDS == PROTOCOL_WORLDS
     assert demo_cmd.TRAJECTORIES == PROTOCOL_TRAJECTORIES
+    parser = argparse.ArgumentParser()
+    demo_cmd.add_arguments(parser)
+    defaults = parser.parse_args([])
+    assert defaults.seconds == PROTOCOL_SECONDS
+    assert defaults.seeds == [PROTOCOL_SEEDS[0]]
+    assert defaults.worlds == list(PROTOCOL_WORLDS)
+    assert defaults.trajectories == list(PROTOCOL_TRAJECTORIES)
