@@ -3,13 +3,14 @@
     python eval/score_threshold.py --out out/score_threshold --cnn-latency-ms 118 --jobs 2
 
 Flies CNN-only chases (default: both forests × the four trajectories × seeds 10 and 11, none
-of them a protocol seed) steering on the shipped detector at its own threshold
-(``--steer-threshold``, :data:`~spikefuse.detect.infer.DEFAULT_SCORE_THRESHOLD`, so the frames
-do not depend on the candidates), records for every frame the CNN ran on the prey's visibility,
-the detector's top drone score and its box centre's distance to the true centre, and sweeps the
-threshold (:func:`spikefuse.metrics.threshold_sweep`: a hit is the prey visible, top score ≥ t
-and the box centre within ``--radius-px``). Prints the sweep and the threshold with the highest
-F1 (:func:`spikefuse.metrics.best_threshold`) and writes ``frames.csv`` and ``sweep.csv``.
+of them a protocol seed; the protocol's camera, 320×240, and prey, 6 m ahead at 3 m/s)
+steering on the shipped detector at its own threshold (``--steer-threshold``,
+:data:`~spikefuse.detect.infer.DEFAULT_SCORE_THRESHOLD`, so the frames do not depend on the
+candidates), records for every frame the CNN ran on the prey's visibility, the detector's top
+drone score and its box centre's distance to the true centre, and sweeps the threshold
+(:func:`spikefuse.metrics.threshold_sweep`: a hit is the prey visible, top score ≥ t and the
+box centre within ``--radius-px``). Prints the sweep and the threshold with the highest F1
+(:func:`spikefuse.metrics.best_threshold`) and writes ``frames.csv`` and ``sweep.csv``.
 This is how :data:`spikefuse.sim.chase_protocol.CHASE_SCORE_THRESHOLD` was chosen. (Its
 real-video counterpart, per threshold on the held-out drone videos, is
 ``eval/detector_thresholds.py``.)
