@@ -112,6 +112,13 @@ def check_settings(args: argparse.Namespace, size: tuple[int, int], fusion: dict
 
     if args.cnn_latency_ms is not None and not args.cnn_latency_ms > 0:
         raise ValueError(f"--cnn-latency-ms must be > 0; got {args.cnn_latency_ms}")
+    if args.oracle and args.detector is not None:
+        raise ValueError("--oracle and --detector exclude each other")
+    if args.detector is not None and not Path(args.detector).is_file():
+        raise ValueError(f"--detector {args.detector}: no such checkpoint file")
+    if len({Path(w).stem for w in args.worlds}) < len(args.worlds):
+        raise ValueError(f"--worlds {' '.join(args.worlds)}: two worlds share a name (their "
+                         "figures would be named alike)")
     if args.score_threshold is not None:
         check_score_threshold(args.score_threshold, "--score-threshold")
         if args.oracle:
@@ -170,6 +177,8 @@ def main(argv: list[str] | None = None) -> int:
                         "the same either way)")
     p.add_argument("--jobs", type=int, default=1, help="parallel processes (1)")
     args = p.parse_args(argv)
+    for name in ("worlds", "trajectories", "seeds", "modes"):  # each chase once
+        setattr(args, name, list(dict.fromkeys(getattr(args, name))))
     fusion_overrides = parse_fusion_overrides(args.fusion)
     w, h = (int(v) for v in args.size.lower().split("x"))
     if args.jobs < 1 or not args.seconds > 0:
@@ -309,7 +318,8 @@ def _figures(out: Path, traces: dict[tuple, object]) -> None:
         keys = sorted(k for k in traces if k[0] == world)
         first = keys[0][1:3]
         plot_chase_cell({k[3]: traces[k] for k in keys if k[1:3] == first},
-                        out / f"paths_{world}.png", f"{world}, {first[0]}, seed {first[1]}")
+                        out / f"paths_{Path(world).stem}.png",
+                        f"{world}, {first[0]}, seed {first[1]}")
     plot_accuracy_latency(protocol_points(list(traces.values())), out / "accuracy_latency.png",
                           "chase protocol: accuracy vs latency")
 

@@ -72,7 +72,7 @@ def frame_scores(job: dict) -> list[dict]:
 
 def main(argv: list[str] | None = None) -> int:
     from spikefuse.cli.inputs import finite_float
-    from spikefuse.cli.outputs import check_output_folder
+    from spikefuse.cli.outputs import check_output_folder, staged_outputs
     from spikefuse.detect.infer import DEFAULT_SCORE_THRESHOLD, check_score_threshold
     from spikefuse.metrics import best_threshold, threshold_sweep
     from spikefuse.sim.chase_report import format_rows
@@ -136,11 +136,13 @@ def main(argv: list[str] | None = None) -> int:
                             thresholds, args.radius_px)
     best = best_threshold(sweep)
     out.mkdir(parents=True, exist_ok=True)
-    for path, rows, cols in ((names[0], frames, FRAME_COLUMNS), (names[1], sweep, list(sweep[0]))):
-        with path.open("w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=list(cols))
-            w.writeheader()
-            w.writerows(rows)
+    with staged_outputs(*names) as temps:
+        for path, rows, cols in ((temps[0], frames, FRAME_COLUMNS),
+                                 (temps[1], sweep, list(sweep[0]))):
+            with path.open("w", newline="") as fh:
+                w = csv.DictWriter(fh, fieldnames=list(cols))
+                w.writeheader()
+                w.writerows(rows)
     print(f"{len(jobs)} CNN-only chases, {len(frames)} frames the CNN ran on, "
           f"{sum(f['visible'] for f in frames)} with the prey visible")
     print(format_rows(sweep, ("threshold", "hits", "wrong_claims", "misses", "recall", "f1")))

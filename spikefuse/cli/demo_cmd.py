@@ -1,5 +1,5 @@
-"""``spikefuse demo``: the built-in closed-loop chase protocol at one seed, CNN-only against
-fused.
+"""``spikefuse demo``: the built-in closed-loop chase protocol (one seed by default), CNN-only
+against fused.
 
 1. Loads the shipped default detector (:func:`spikefuse.detect.infer.default_checkpoint`) and
    measures its latency on this host at the sim's frame size, one thread as in the chases (or
@@ -36,7 +36,7 @@ from pathlib import Path
 from spikefuse.cli.inputs import finite_float
 from spikefuse.cli.outputs import check_output_folder
 
-HELP = "the built-in closed-loop chases (the protocol at one seed): CNN-only against fused"
+HELP = "the built-in closed-loop chases (the protocol, one seed by default): CNN-only vs fused"
 
 WORLDS = ("sparse-forest", "dense-forest")
 TRAJECTORIES = ("straight", "sinusoid", "zigzag", "escape")
@@ -76,7 +76,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--jobs", type=int, default=2,
                         help="parallel chase processes, one torch thread each (2)")
     parser.add_argument("--overwrite", action="store_true",
-                        help="replace the outputs of an earlier run in --out")
+                        help="replace the outputs of an earlier run in --out (the files this "
+                        "run writes; others, e.g. another world's paths_*.png, stay)")
 
 
 def _parse_size(text: str) -> tuple[int, int]:
@@ -90,8 +91,9 @@ def _parse_size(text: str) -> tuple[int, int]:
 
 
 def _outputs(worlds: list[str]) -> list[str]:
-    return ["results.csv", *(f"paths_{w}.png" for w in worlds), "accuracy_latency.png",
-            "chase_fused.mp4"]
+    """The demo's output files for these worlds (a world given as a YAML path by its stem)."""
+    return ["results.csv", *(f"paths_{Path(w).stem}.png" for w in worlds),
+            "accuracy_latency.png", "chase_fused.mp4"]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -139,6 +141,11 @@ def run(args: argparse.Namespace) -> int:
     trajectories = list(dict.fromkeys(args.trajectories))
     for world in worlds:
         load_world(world)
+    if len({Path(w).stem for w in worlds}) < len(worlds):
+        raise ValueError(f"--worlds {' '.join(worlds)}: two worlds share a name (their files "
+                         "would be named alike)")
+    if args.detector is not None and not Path(args.detector).is_file():
+        raise ValueError(f"--detector {args.detector}: no such checkpoint file")
     sim = SimConfig(world=worlds[0], seconds=float(args.seconds), width=width, height=height,
                     trajectory=TrajectoryConfig(kind=trajectories[0],
                                                 speed_m_s=float(args.prey_speed),
@@ -191,7 +198,8 @@ def run(args: argparse.Namespace) -> int:
         for k, (job, row, trace) in enumerate(run_chase_jobs(jobs, args.jobs), 1):
             rows.append(row)
             traces[job.key] = trace
-            print(f"[2/3] chase {k}/{len(jobs)}: {job.world}, {job.trajectory}, steering on "
+            print(f"[2/3] chase {k}/{len(jobs)}: {job.world}, {job.trajectory}, seed {job.seed}, "
+                  f"steering on "
                   f"{job.mode}: in view {row['in_view']:.0%} ({args.seconds:g} s simulated in "
                   f"{row['wall_s']:.1f} s)", flush=True)
         order = {job.key: i for i, job in enumerate(jobs)}
@@ -203,7 +211,7 @@ def run(args: argparse.Namespace) -> int:
         for world in worlds:
             cell = (world, video_cell[1], str(seeds[0]))
             plot_chase_cell({m: traces[(*cell, m)] for m in ("cnn", "fused")},
-                            tmp[f"paths_{world}.png"],
+                            tmp[f"paths_{Path(world).stem}.png"],
                             f"{world}, {video_cell[1]} prey, seed {seeds[0]}")
         plot_accuracy_latency(protocol_points(list(traces.values())),
                               tmp["accuracy_latency.png"],

@@ -77,8 +77,10 @@ def staged_outputs(*paths: Path | None) -> Iterator[list[Path | None]]:
     Yields:
         The temporary paths, in the same order.
     """
-    temps = [None if p is None else temp_beside(Path(p)) for p in paths]
-    try:
+    temps: list[Path | None] = []
+    try:  # a later temporary failing to be made must not leave the earlier ones behind
+        for p in paths:
+            temps.append(None if p is None else temp_beside(Path(p)))
         yield temps
         for tmp, final in zip(temps, paths, strict=True):
             if tmp is not None:

@@ -4,8 +4,8 @@ forest.
 The paper's protocol (section 3.1): four evasive trajectories × the sparse and the dense forest
 × three seeds, each chase flown twice from the same start — steering on the CNN alone and on
 the fusion. ``eval/chase.py`` runs it whole (and resumes it); ``spikefuse demo`` runs its first
-seed. Both build :class:`ChaseJob` s and call :func:`run_chase_jobs`, so a demo chase and the
-same protocol chase are the same computation.
+seed by default. Both build :class:`ChaseJob` s and call :func:`run_chase_jobs`, so a demo chase
+and the same protocol chase are the same computation.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import numpy as np
 from spikefuse.sim.trajectories import TRAJECTORIES
 
 PROTOCOL_WORLDS = ("sparse-forest", "dense-forest")
-"""The protocol's forests, in the order they are run and reported."""
+"""The protocol's forests, in the order they are run (tables list worlds sorted by name)."""
 
 PROTOCOL_TRAJECTORIES = TRAJECTORIES
 """The protocol's evasive prey trajectories (``straight``, ``sinusoid``, ``zigzag``,
@@ -197,8 +197,12 @@ def run_chase_jobs(jobs: Sequence[ChaseJob], processes: int = 1
         return
     with ProcessPoolExecutor(max_workers=processes) as pool:
         futures = {pool.submit(run_chase_job, job): job for job in jobs}
-        for fut in as_completed(futures):
-            yield (futures[fut], *fut.result())
+        try:
+            for fut in as_completed(futures):
+                yield (futures[fut], *fut.result())
+        except BaseException:  # a failed chase (or an interrupt): run none of those queued
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
 
 
 SUMMARY_COLUMNS = ("world", "mode", "runs", "in_view", "in_fov", "runs_in_view_90", "escapes",

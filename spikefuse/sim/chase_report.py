@@ -320,8 +320,8 @@ def write_chase_video(path: str | Path, frames: Sequence[tuple[int, np.ndarray]]
     try:
         for t, rgb in frames:
             img = (cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR) * 0.5).astype(np.uint8)
-            ev = events.slice_time(t - period, t) if hasattr(events, "slice_time") else None
-            if ev is not None and ev.size:
+            ev = events.read_time(t - period, t)
+            if ev.size:
                 img[ev["y"], ev["x"]] = (255, 255, 255)
             f = draw_streams(img, t, snn, tl.cnn_runs, fused)
             if f >= 0:

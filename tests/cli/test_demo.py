@@ -37,7 +37,13 @@ def test_demo_runs_the_cells_writes_its_outputs_and_keeps_them(tmp_path, capsys)
     assert "streams of the fused chase in the video (dense-forest, escape, seed 0)" in printed
     cap = cv2.VideoCapture(str(out / "chase_fused.mp4"))
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) >= 12  # 30 fps × 0.5 s
+    frames = []
+    while (ok := cap.read())[0]:
+        frames.append(ok[1])
     cap.release()
+    # the frame is drawn at half brightness; only the events (and the caption, rows < 20) are
+    # white
+    assert max(int((f[20:] > 200).all(axis=2).sum()) for f in frames) > 0
     # a second run does not replace them without --overwrite
     before = {n: (out / n).read_bytes() for n in names}
     assert main([*ARGS, "--out", str(out)]) == 1
@@ -61,4 +67,19 @@ def test_demo_refuses_bad_settings_before_writing(tmp_path, capsys):
     assert "--seeds must be ≥ 0" in capsys.readouterr().err
     assert main([*ARGS, "--worlds", "moon", "--out", str(out)]) == 1
     assert "unknown world 'moon'" in capsys.readouterr().err
+    assert main([*ARGS[:1], *ARGS[2:], "--detector", str(tmp_path / "none.pt"),
+                 "--out", str(out)]) == 1
+    assert "no such checkpoint file" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_world_given_as_a_file_names_its_figure_by_the_file(tmp_path):
+    from spikefuse.sim.world import worlds_dir
+
+    world = tmp_path / "my-forest.yaml"
+    world.write_text((worlds_dir() / "sparse-forest.yaml").read_text())
+    out = tmp_path / "demo"
+    assert main([*ARGS[:ARGS.index("--worlds")], "--worlds", str(world), "--trajectories",
+                 "straight", "--jobs", "1", "--out", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        ["results.csv", "paths_my-forest.png", "accuracy_latency.png", "chase_fused.mp4"])

@@ -162,3 +162,10 @@ def test_hfov_gives_a_gyro_its_intrinsics(npz_input, rng):
     assert apply_hfov(argparse.Namespace(hfov=None), no_gyro) is None
     with pytest.raises(ValueError, match="has no gyro"):
         apply_hfov(argparse.Namespace(hfov=90.0), no_gyro)
+
+
+def test_staged_outputs_leave_no_temporary_when_a_later_one_cannot_be_made(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        with staged_outputs(tmp_path / "a.csv", tmp_path / "missing" / "b.csv"):
+            pass
+    assert list(tmp_path.iterdir()) == []

@@ -272,3 +272,22 @@ def test_oracle_folders_record_no_threshold_and_older_ones_resume(tmp_path, chas
     capsys.readouterr()
     assert chase_script.main(args) == 0
     assert "0 chases to run (1 already" in capsys.readouterr().out
+
+
+def test_repeated_cells_run_once_and_bad_detector_settings_are_refused_first(
+        tmp_path, chase_script, capsys):
+    args = ["--out", str(tmp_path / "run"), "--worlds", "sparse-forest", "sparse-forest",
+            "--trajectories", "straight", "--seeds", "0", "0", "--seconds", "0.2", "--size",
+            "96x72", "--oracle", "--cnn-latency-ms", "30", "--modes", "fused", "fused"]
+    assert chase_script.main(args) == 0
+    assert "1 chases to run" in capsys.readouterr().out
+    with (tmp_path / "run" / "results.csv").open() as fh:
+        assert len(list(csv.DictReader(fh))) == 1
+    bad = tmp_path / "bad"
+    with pytest.raises(ValueError, match="exclude each other"):
+        chase_script.main(["--out", str(bad), "--oracle", "--detector", "x.pt",
+                           "--cnn-latency-ms", "30"])
+    with pytest.raises(ValueError, match="no such checkpoint file"):
+        chase_script.main(["--out", str(bad), "--detector", str(tmp_path / "none.pt"),
+                           "--cnn-latency-ms", "30"])
+    assert not bad.exists()

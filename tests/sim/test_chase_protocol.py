@@ -105,6 +105,13 @@ def test_workers_and_this_process_fly_the_same_chases(tmp_path):
         list(run_chase_jobs(jobs, processes=0))
 
 
+def test_a_failing_chase_in_a_worker_is_raised_here():
+    bad = ChaseJob(world="no-such-world", trajectory="zigzag", seed=0, mode="cnn", **TINY)
+    jobs = [bad, *(dataclasses.replace(bad, world="sparse-forest", seed=s) for s in range(3))]
+    with pytest.raises(ValueError, match="unknown world"):
+        list(run_chase_jobs(jobs, processes=2))
+
+
 def test_protocol_points_take_each_stream_from_the_chases_it_steered():
     def trace(mode, snn, cnn, fused):
         z = np.zeros((1, 2))
