@@ -42,6 +42,8 @@ from spikefuse.sim.chase_protocol import (  # noqa: E402
     SUMMARY_COLUMNS,
     ChaseJob,
     chase_fusion,
+    check_chase_settings,
+    measure_chase_cnn_latency_ms,
     row_key,
     run_chase_jobs,
     summarize_chases,
@@ -97,42 +99,6 @@ def effective_fusion(overrides: dict, miss_resets_suspicion: bool, base=None) ->
     return dataclasses.asdict(chase_fusion(overrides, miss_resets_suspicion, base))
 
 
-def check_settings(args: argparse.Namespace, size: tuple[int, int], fusion: dict) -> None:
-    """Builds every setting of the protocol once, so a bad one fails before the output
-    folder (and its ``settings.json``) is written.
-
-    Raises:
-        ValueError: naming the bad setting (world, trajectory, speed, distance, latency …).
-    """
-    from spikefuse.detect.infer import check_score_threshold
-    from spikefuse.sim.simulate import SimConfig
-    from spikefuse.sim.trajectories import TrajectoryConfig
-    from spikefuse.sim.world import load_world
-    from spikefuse.snn.config import FilterConfig
-
-    if args.cnn_latency_ms is not None and not args.cnn_latency_ms > 0:
-        raise ValueError(f"--cnn-latency-ms must be > 0; got {args.cnn_latency_ms}")
-    if args.oracle and args.detector is not None:
-        raise ValueError("--oracle and --detector exclude each other")
-    if args.detector is not None and not Path(args.detector).is_file():
-        raise ValueError(f"--detector {args.detector}: no such checkpoint file")
-    if len({Path(w).stem for w in args.worlds}) < len(args.worlds):
-        raise ValueError(f"--worlds {' '.join(args.worlds)}: two worlds share a name (their "
-                         "figures would be named alike)")
-    if args.score_threshold is not None:
-        check_score_threshold(args.score_threshold, "--score-threshold")
-        if args.oracle:
-            raise ValueError("--score-threshold is the detector's; the oracle has none")
-    for world in args.worlds:
-        load_world(world)
-    for traj in args.trajectories:
-        SimConfig(world=args.worlds[0], seconds=args.seconds, width=size[0], height=size[1],
-                  trajectory=TrajectoryConfig(kind=traj, speed_m_s=args.prey_speed,
-                                              start_distance_m=args.prey_distance))
-    FilterConfig(width=size[0], height=size[1], hist_bin=args.hist_bin)
-    chase_fusion(fusion)
-
-
 def main(argv: list[str] | None = None) -> int:
     from spikefuse.cli.inputs import finite_float
 
@@ -183,7 +149,11 @@ def main(argv: list[str] | None = None) -> int:
     w, h = (int(v) for v in args.size.lower().split("x"))
     if args.jobs < 1 or not args.seconds > 0:
         raise ValueError("--jobs must be ≥ 1 and --seconds > 0")
-    check_settings(args, (w, h), fusion_overrides)
+    check_chase_settings(args.worlds, args.trajectories, seconds=args.seconds, size=(w, h),
+                         prey_speed_m_s=args.prey_speed, prey_distance_m=args.prey_distance,
+                         hist_bin=args.hist_bin, cnn_latency_ms=args.cnn_latency_ms,
+                         oracle=args.oracle, detector=args.detector,
+                         score_threshold=args.score_threshold, fusion=fusion_overrides)
     score_threshold = None if args.oracle else CHASE_SCORE_THRESHOLD \
         if args.score_threshold is None else args.score_threshold
     out = Path(args.out)
@@ -241,11 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     elif measured is not None:
         latency_ms, how = float(measured), f"measured here when {settings_path.name} was written"
     else:
-        from spikefuse.detect.infer import FrameDetector
-
-        latency_ms = FrameDetector.from_checkpoint(args.detector, threads=1,
-                                                   verifier=args.verifier) \
-            .measure_latency_ms((w, h))
+        latency_ms = measure_chase_cnn_latency_ms(args.detector, args.verifier, (w, h))
         how = "measured here, 1 thread"
         measured = latency_ms
     settings_path.write_text(json.dumps({**settings, "measured_latency_ms": measured}, indent=1))

@@ -39,10 +39,8 @@ def frame_scores(job: dict) -> list[dict]:
     import torch
 
     from spikefuse.detect.infer import FrameDetector
-    from spikefuse.sim.chase import ChaseConfig, run_chase
-    from spikefuse.sim.simulate import SimConfig
-    from spikefuse.sim.trajectories import TrajectoryConfig
-    from spikefuse.snn.config import FilterConfig
+    from spikefuse.sim.chase import run_chase
+    from spikefuse.sim.chase_protocol import ChaseJob, chase_setup
 
     torch.set_num_threads(1)
     detector = FrameDetector.from_checkpoint(job["detector"], verifier=job["verifier"],
@@ -62,11 +60,11 @@ def frame_scores(job: dict) -> list[dict]:
                        "centre_error_px": err})
         return d
 
-    sim = SimConfig(world=job["world"], seconds=job["seconds"], width=320, height=240,
-                    seed=job["seed"], trajectory=TrajectoryConfig(kind=job["trajectory"]))
-    fcfg = FilterConfig(width=sim.width, height=sim.height, epoch_us=sim.epoch_us, hist_bin=10)
-    run_chase(sim, ChaseConfig(mode="cnn", cnn_latency_ms=job["latency_ms"], seed=job["seed"]),
-              detect, oracle=True, filter_config=fcfg)
+    sim, fcfg, chase = chase_setup(ChaseJob(world=job["world"], trajectory=job["trajectory"],
+                                            seed=job["seed"], mode="cnn",
+                                            latency_ms=job["latency_ms"],
+                                            seconds=job["seconds"]))
+    run_chase(sim, chase, detect, oracle=True, filter_config=fcfg)
     return frames
 
 
@@ -110,11 +108,9 @@ def main(argv: list[str] | None = None) -> int:
     if any(n.exists() for n in names) and not args.overwrite:
         raise ValueError(f"{out} holds an earlier sweep; pass --overwrite to replace it")
     if args.cnn_latency_ms is None:
-        from spikefuse.detect.infer import FrameDetector
+        from spikefuse.sim.chase_protocol import measure_chase_cnn_latency_ms
 
-        latency_ms = FrameDetector.from_checkpoint(args.detector, threads=1,
-                                                   verifier=args.verifier) \
-            .measure_latency_ms((320, 240))
+        latency_ms = measure_chase_cnn_latency_ms(args.detector, args.verifier, (320, 240))
         how = "measured here, 1 thread"
     else:
         latency_ms, how = float(args.cnn_latency_ms), "given"

@@ -102,6 +102,8 @@ def run(args: argparse.Namespace) -> int:
         CHASE_SCORE_THRESHOLD,
         SUMMARY_COLUMNS,
         ChaseJob,
+        check_chase_settings,
+        measure_chase_cnn_latency_ms,
         row_key,
         run_chase_jobs,
         summarize_chases,
@@ -114,44 +116,23 @@ def run(args: argparse.Namespace) -> int:
         plot_chase_cell,
         protocol_points,
     )
-    from spikefuse.sim.simulate import SimConfig
-    from spikefuse.sim.trajectories import TrajectoryConfig
-    from spikefuse.sim.world import load_world
-    from spikefuse.snn.config import FilterConfig
 
     width, height = _parse_size(args.size)
     if not 0.5 <= args.seconds <= 60:
         raise ValueError(f"--seconds must be in [0.5, 60]; got {args.seconds}")
-    if args.cnn_latency_ms is not None and not args.cnn_latency_ms > 0:
-        raise ValueError("--cnn-latency-ms must be > 0")
     seeds = list(dict.fromkeys(args.seeds))
     if min(seeds) < 0:
         raise ValueError(f"--seeds must be ≥ 0; got {args.seeds}")
     if args.jobs < 1:
         raise ValueError(f"--jobs must be ≥ 1; got {args.jobs}")
-    if args.oracle and args.detector is not None:
-        raise ValueError("--oracle and --detector exclude each other")
-    if args.score_threshold is not None:
-        from spikefuse.detect.infer import check_score_threshold
-
-        check_score_threshold(args.score_threshold, "--score-threshold")
-        if args.oracle:
-            raise ValueError("--score-threshold is the detector's; the oracle has none")
     worlds = list(dict.fromkeys(args.worlds))
     trajectories = list(dict.fromkeys(args.trajectories))
-    for world in worlds:
-        load_world(world)
-    if len({Path(w).stem for w in worlds}) < len(worlds):
-        raise ValueError(f"--worlds {' '.join(worlds)}: two worlds share a name (their files "
-                         "would be named alike)")
-    if args.detector is not None and not Path(args.detector).is_file():
-        raise ValueError(f"--detector {args.detector}: no such checkpoint file")
-    sim = SimConfig(world=worlds[0], seconds=float(args.seconds), width=width, height=height,
-                    trajectory=TrajectoryConfig(kind=trajectories[0],
-                                                speed_m_s=float(args.prey_speed),
-                                                start_distance_m=float(args.prey_distance)),
-                    seed=seeds[0])
-    FilterConfig(width=width, height=height, epoch_us=sim.epoch_us, hist_bin=int(args.hist_bin))
+    check_chase_settings(worlds, trajectories, seconds=float(args.seconds),
+                         size=(width, height), prey_speed_m_s=float(args.prey_speed),
+                         prey_distance_m=float(args.prey_distance),
+                         hist_bin=int(args.hist_bin), cnn_latency_ms=args.cnn_latency_ms,
+                         oracle=args.oracle, detector=args.detector,
+                         score_threshold=args.score_threshold)
     out = check_output_folder(Path(args.out), "the demo writes a folder")
     names = _outputs(worlds)
     existing = [name for name in names if (out / name).exists()]
@@ -167,14 +148,12 @@ def run(args: argparse.Namespace) -> int:
         latency_ms = 63.0 if args.cnn_latency_ms is None else float(args.cnn_latency_ms)
         how = "given" if args.cnn_latency_ms is not None else "assumed (oracle)"
     else:
-        from spikefuse.detect.infer import FrameDetector, default_checkpoint
+        from spikefuse.detect.infer import default_checkpoint
 
         ckpt = Path(args.detector) if args.detector else default_checkpoint()
         what = f"{ckpt.name}, score threshold {threshold:g}"
         if args.cnn_latency_ms is None:
-            latency_ms = FrameDetector.from_checkpoint(
-                ckpt, verifier=args.verifier, score_threshold=threshold, threads=1) \
-                .measure_latency_ms((width, height))
+            latency_ms = measure_chase_cnn_latency_ms(str(ckpt), args.verifier, (width, height))
             how = "measured on this host, 1 thread"
         else:
             latency_ms, how = float(args.cnn_latency_ms), "given"

@@ -122,8 +122,9 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--max-frames must be ≥ 1")
     if args.start_frame < 0:
         raise ValueError("--start-frame must be ≥ 0")
-    if not (math.isfinite(args.score_threshold) and 0.0 <= args.score_threshold <= 1.0):
-        raise ValueError(f"--score-threshold must be in [0, 1]; got {args.score_threshold}")
+    from spikefuse.detect.infer import check_score_threshold
+
+    check_score_threshold(args.score_threshold, "--score-threshold")
     if args.threads is not None and args.threads < 1:
         raise ValueError("--threads must be ≥ 1")
 

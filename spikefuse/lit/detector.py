@@ -31,6 +31,7 @@ import lightning as L
 import torch
 
 from spikefuse.detect.data import DISTANCE_BINS, DRONE_LABEL, target_drone_boxes
+from spikefuse.detect.infer import DEFAULT_SCORE_THRESHOLD
 from spikefuse.detect.zoo import build_detector, load_detector, save_detector
 
 
@@ -94,7 +95,8 @@ class DroneFrameMetrics:
         score_threshold: a frame is called "drone" iff its top drone score is ≥ this.
     """
 
-    def __init__(self, centre_radius_px: float = 50.0, score_threshold: float = 0.5) -> None:
+    def __init__(self, centre_radius_px: float = 50.0,
+                 score_threshold: float = DEFAULT_SCORE_THRESHOLD) -> None:
         self.centre_radius_px = float(centre_radius_px)
         self.score_threshold = float(score_threshold)
         self.reset()
@@ -208,7 +210,7 @@ class DetectorModule(L.LightningModule):
         weight_decay: float = 1e-4,
         warmup_steps: int = 100,
         min_lr_ratio: float = 0.05,
-        score_threshold: float = 0.5,
+        score_threshold: float = DEFAULT_SCORE_THRESHOLD,
         centre_radius_px: float = 50.0,
         compute_map: bool = True,
         init_weights: str | None = None,

@@ -49,7 +49,7 @@ import numpy as np
 import torch
 
 from spikefuse.detect.data import DRONE_LABEL
-from spikefuse.detect.infer import best_drone_box
+from spikefuse.detect.infer import DEFAULT_SCORE_THRESHOLD, best_drone_box
 from spikefuse.detect.zoo import build_detector, load_detector, save_detector
 from spikefuse.fusion.tracker import CnnResult, FusionConfig, FusionTracker
 from spikefuse.lit.detector import detector_build_kwargs
@@ -251,7 +251,7 @@ class SpikeFuseModule(L.LightningModule):
         weight_decay: float = 1e-4,
         frames_per_step: int = 4,
         train_detector: bool = True,
-        score_threshold: float = 0.5,
+        score_threshold: float = DEFAULT_SCORE_THRESHOLD,
         fusion: dict[str, Any] | None = None,
         cnn_period_epochs: int = 50,
         cnn_close_period_epochs: int | None = 8,

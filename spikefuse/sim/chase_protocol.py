@@ -72,6 +72,78 @@ def chase_fusion(overrides: Mapping[str, Any], miss_resets_suspicion: bool = Fal
     return dataclasses.replace(base, miss_resets_suspicion=miss_resets_suspicion, **overrides)
 
 
+def check_chase_settings(worlds: Sequence[str], trajectories: Sequence[str], *, seconds: float,
+                         size: tuple[int, int], prey_speed_m_s: float, prey_distance_m: float,
+                         hist_bin: int, cnn_latency_ms: float | None, oracle: bool,
+                         detector: str | None, score_threshold: float | None,
+                         fusion: Mapping[str, Any] | None = None) -> None:
+    """Builds every setting of a set of chases once, so a bad one fails before anything is
+    written (``eval/chase.py`` and ``spikefuse demo``; messages name their flags).
+
+    Args:
+        worlds: world names or YAML paths (their stems name the figures: two alike are refused).
+        trajectories: prey trajectories.
+        seconds: chase length, s.
+        size: camera ``(W, H)``, px.
+        prey_speed_m_s: prey speed, m/s.
+        prey_distance_m: prey start distance, m.
+        hist_bin: the filter's layer-4 bin width, px.
+        cnn_latency_ms: the CNN's latency, ms (``None``: to be measured).
+        oracle: the ground truth stands in for the detector.
+        detector: a checkpoint path (``None``: the shipped one).
+        score_threshold: the detector's threshold (``None``: :data:`CHASE_SCORE_THRESHOLD`).
+        fusion: :class:`~spikefuse.fusion.FusionConfig` overrides (:func:`chase_fusion`).
+
+    Raises:
+        ValueError: naming the bad setting.
+    """
+    from pathlib import Path
+
+    from spikefuse.detect.infer import check_score_threshold
+    from spikefuse.sim.simulate import SimConfig
+    from spikefuse.sim.trajectories import TrajectoryConfig
+    from spikefuse.sim.world import load_world
+    from spikefuse.snn.config import FilterConfig
+
+    if cnn_latency_ms is not None and not cnn_latency_ms > 0:
+        raise ValueError(f"--cnn-latency-ms must be > 0; got {cnn_latency_ms}")
+    if oracle and detector is not None:
+        raise ValueError("--oracle and --detector exclude each other")
+    if detector is not None and not Path(detector).is_file():
+        raise ValueError(f"--detector {detector}: no such checkpoint file")
+    if score_threshold is not None:
+        check_score_threshold(score_threshold, "--score-threshold")
+        if oracle:
+            raise ValueError("--score-threshold is the detector's; the oracle has none")
+    for world in worlds:
+        load_world(world)
+    if len({Path(w).stem for w in worlds}) < len(worlds):
+        raise ValueError(f"--worlds {' '.join(worlds)}: two worlds share a name (their figures "
+                         "would be named alike)")
+    for traj in trajectories:
+        sim = SimConfig(world=worlds[0], seconds=seconds, width=size[0], height=size[1],
+                        trajectory=TrajectoryConfig(kind=traj, speed_m_s=prey_speed_m_s,
+                                                    start_distance_m=prey_distance_m))
+    FilterConfig(width=size[0], height=size[1], epoch_us=sim.epoch_us, hist_bin=hist_bin)
+    chase_fusion(fusion or {})
+
+
+def measure_chase_cnn_latency_ms(detector: str | None, verifier: str,
+                                 size: tuple[int, int]) -> float:
+    """The detector's latency per frame on this host, ms, with one torch thread — as the chase
+    workers run it (:func:`run_chase_job`).
+
+    Args:
+        detector: a checkpoint path (``None``: the shipped one).
+        verifier: its second stage (``"none"``, ``"auto"`` or a file).
+        size: frame ``(W, H)``, px.
+    """
+    from spikefuse.detect.infer import FrameDetector
+
+    return FrameDetector.from_checkpoint(detector, threads=1, verifier=verifier) \
+        .measure_latency_ms(size)
+
+
 @dataclass(frozen=True)
 class ChaseJob:
     """One chase of the protocol: everything a worker process needs to fly and score it.
@@ -127,6 +199,30 @@ def row_key(row: Mapping[str, Any]) -> tuple[str, str, str, str]:
     return (str(row["world"]), str(row["trajectory"]), str(row["seed"]), str(row["mode"]))
 
 
+def chase_setup(job: ChaseJob) -> tuple[Any, Any, Any]:
+    """The simulator's, the filter's and the controller's settings of a job.
+
+    Returns:
+        ``(SimConfig, FilterConfig, ChaseConfig)`` for :func:`~spikefuse.sim.chase.run_chase`.
+    """
+    from spikefuse.sim.chase import ChaseConfig
+    from spikefuse.sim.simulate import SimConfig
+    from spikefuse.sim.trajectories import TrajectoryConfig
+    from spikefuse.snn.config import FilterConfig
+
+    sim = SimConfig(world=job.world, seconds=job.seconds, width=job.size[0],
+                    height=job.size[1], seed=job.seed,
+                    trajectory=TrajectoryConfig(kind=job.trajectory,
+                                                speed_m_s=job.prey_speed_m_s,
+                                                start_distance_m=job.prey_distance_m))
+    fcfg = FilterConfig(width=sim.width, height=sim.height, epoch_us=sim.epoch_us,
+                        hist_bin=job.hist_bin)
+    chase = ChaseConfig(mode=job.mode, cnn_latency_ms=job.latency_ms, seed=job.seed,
+                        fusion=chase_fusion(job.fusion, job.miss_resets_suspicion),
+                        follow_rotation=job.follow_rotation)
+    return sim, fcfg, chase
+
+
 def run_chase_job(job: ChaseJob) -> tuple[dict[str, Any], Any]:
     """Flies and scores one chase (in this process, one torch thread).
 
@@ -139,11 +235,8 @@ def run_chase_job(job: ChaseJob) -> tuple[dict[str, Any], Any]:
     """
     import torch
 
-    from spikefuse.sim.chase import ChaseConfig, oracle_detector, run_chase
+    from spikefuse.sim.chase import oracle_detector, run_chase
     from spikefuse.sim.chase_report import ChaseTrace, chase_row, write_chase_video
-    from spikefuse.sim.simulate import SimConfig
-    from spikefuse.sim.trajectories import TrajectoryConfig
-    from spikefuse.snn.config import FilterConfig
 
     torch.set_num_threads(1)
     if job.oracle:
@@ -153,16 +246,7 @@ def run_chase_job(job: ChaseJob) -> tuple[dict[str, Any], Any]:
 
         detect = FrameDetector.from_checkpoint(job.detector, score_threshold=job.score_threshold,
                                                verifier=job.verifier)
-    sim = SimConfig(world=job.world, seconds=job.seconds, width=job.size[0],
-                    height=job.size[1], seed=job.seed,
-                    trajectory=TrajectoryConfig(kind=job.trajectory,
-                                                speed_m_s=job.prey_speed_m_s,
-                                                start_distance_m=job.prey_distance_m))
-    fcfg = FilterConfig(width=sim.width, height=sim.height, epoch_us=sim.epoch_us,
-                        hist_bin=job.hist_bin)
-    chase = ChaseConfig(mode=job.mode, cnn_latency_ms=job.latency_ms, seed=job.seed,
-                        fusion=chase_fusion(job.fusion, job.miss_resets_suspicion),
-                        follow_rotation=job.follow_rotation)
+    sim, fcfg, chase = chase_setup(job)
     frames: list[tuple[int, np.ndarray]] = []
     on_frame = (lambda t, rgb: frames.append((t, rgb.copy()))) if job.video_path else None
     t0 = time.perf_counter()
@@ -249,5 +333,6 @@ def summarize_chases(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
 
 __all__ = ["CHASE_SCORE_THRESHOLD", "PRE_RECORD_SCORE_THRESHOLD", "PROTOCOL_SECONDS",
            "PROTOCOL_SEEDS", "PROTOCOL_TRAJECTORIES", "PROTOCOL_WORLDS", "SUMMARY_COLUMNS",
-           "ChaseJob", "chase_fusion", "row_key", "run_chase_job", "run_chase_jobs",
+           "ChaseJob", "chase_fusion", "chase_setup", "check_chase_settings",
+           "measure_chase_cnn_latency_ms", "row_key", "run_chase_job", "run_chase_jobs",
            "summarize_chases"]
