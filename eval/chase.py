@@ -1,6 +1,7 @@
 """The paper's chase protocol: evasive trajectories × forests × seeds, CNN-only against fused.
 
     python eval/chase.py --out out/chase                      # shipped detector, full protocol
+    python eval/chase.py --out out/chase --cnn-latency-ms measured  # the latency timed here
     python eval/chase.py --out out/chase --oracle             # ground-truth stand-in CNN
     python eval/chase.py --seconds 3 --seeds 0 --worlds sparse-forest --trajectories zigzag
     python eval/chase.py --out out/chase_pseudo --fusion consistent_output=anchor \
@@ -18,7 +19,11 @@ shipped detector alone (``--verifier none``, the default here): with its verifie
 real videos, the CNN-only chases kept the prey in view less in the dense forest (README); it
 finds a drone at a top score ≥ 0.4 (``--score-threshold``;
 :data:`~spikefuse.sim.chase_protocol.CHASE_SCORE_THRESHOLD`, chosen on other seeds' frames).
-Chases run through :func:`spikefuse.sim.chase_protocol.run_chase_jobs`, as the demo's.
+The CNN's latency is the protocol's, 118 ms given
+(:data:`~spikefuse.sim.chase_protocol.PROTOCOL_CNN_LATENCY_MS`), unless ``--cnn-latency-ms``
+gives another or says ``measured`` (timed once on this host, one thread, and kept in the
+folder's ``settings.json`` for a resumed run). Chases run through
+:func:`spikefuse.sim.chase_protocol.run_chase_jobs`, as the demo's.
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from spikefuse.sim.chase_protocol import (  # noqa: E402
     CHASE_SCORE_THRESHOLD,
     PRE_RECORD_SCORE_THRESHOLD,
+    PROTOCOL_CNN_LATENCY_MS,
     PROTOCOL_SECONDS,
     PROTOCOL_SEEDS,
     PROTOCOL_TRAJECTORIES,
@@ -100,7 +106,7 @@ def effective_fusion(overrides: dict, miss_resets_suspicion: bool, base=None) ->
 
 
 def main(argv: list[str] | None = None) -> int:
-    from spikefuse.cli.inputs import finite_float
+    from spikefuse.cli.inputs import MEASURED, finite_float, latency_ms_or_measured
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", default="out/chase", help="output folder (out/chase)")
@@ -124,8 +130,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="the detector finds a drone when its top score is at least this "
                         f"(default {CHASE_SCORE_THRESHOLD}, the chase's: "
                         "spikefuse.sim.chase_protocol.CHASE_SCORE_THRESHOLD)")
-    p.add_argument("--cnn-latency-ms", type=finite_float, default=None,
-                   help="CNN latency (default: the detector's, measured once here)")
+    p.add_argument("--cnn-latency-ms", type=latency_ms_or_measured,
+                   default=PROTOCOL_CNN_LATENCY_MS,
+                   help=f"CNN latency per inference, ms (default {PROTOCOL_CNN_LATENCY_MS:g}, "
+                        f"the protocol's, given), or {MEASURED!r}: the detector's, timed once "
+                        "here")
     p.add_argument("--hist-bin", type=int, default=10,
                    help="the filter's layer-4 bin width, px (10; 1 is FilterConfig's default)")
     p.add_argument("--miss-resets-suspicion", action="store_true",
@@ -201,13 +210,14 @@ def main(argv: list[str] | None = None) -> int:
         # the overrides are compared through the settings they give (fusion_config)
         diff = sorted(k for k in settings if k != "fusion" and old.get(k) != settings[k])
         if diff:
+            hint = ("; cnn_latency_ms None is a latency measured here: --cnn-latency-ms measured"
+                    if "cnn_latency_ms" in diff and old.get("cnn_latency_ms") is None else "")
             raise ValueError(f"{out} holds chases run with other settings ({', '.join(diff)}: "
                              f"{ {k: old.get(k) for k in diff} }); use another --out, or run with "
-                             "the settings it holds")
+                             f"the settings it holds{hint}")
     if args.cnn_latency_ms is not None:
-        latency_ms, how = float(args.cnn_latency_ms), "given"
-    elif args.oracle:
-        raise ValueError("--oracle needs --cnn-latency-ms (the oracle has no latency of its own)")
+        latency_ms = float(args.cnn_latency_ms)
+        how = "given, the protocol's" if latency_ms == PROTOCOL_CNN_LATENCY_MS else "given"
     elif measured is not None:
         latency_ms, how = float(measured), f"measured here when {settings_path.name} was written"
     else:

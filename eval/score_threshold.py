@@ -1,6 +1,6 @@
 """The detector's score threshold for the chase, chosen on frames the protocol never scores.
 
-    python eval/score_threshold.py --out out/score_threshold --cnn-latency-ms 118 --jobs 2
+    python eval/score_threshold.py --out out/score_threshold --jobs 2
 
 Flies CNN-only chases (default: both forests × the four trajectories × seeds 10 and 11, none
 of them a protocol seed; the protocol's camera, 320×240, and prey, 6 m ahead at 3 m/s)
@@ -28,7 +28,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from spikefuse.sim.chase_protocol import PROTOCOL_TRAJECTORIES, PROTOCOL_WORLDS  # noqa: E402
+from spikefuse.sim.chase_protocol import (  # noqa: E402
+    PROTOCOL_CNN_LATENCY_MS,
+    PROTOCOL_TRAJECTORIES,
+    PROTOCOL_WORLDS,
+)
 
 FRAME_COLUMNS = ("world", "trajectory", "seed", "visible", "top_score", "centre_error_px")
 
@@ -69,7 +73,7 @@ def frame_scores(job: dict) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from spikefuse.cli.inputs import finite_float
+    from spikefuse.cli.inputs import MEASURED, finite_float, latency_ms_or_measured
     from spikefuse.cli.outputs import check_output_folder, staged_outputs
     from spikefuse.detect.infer import DEFAULT_SCORE_THRESHOLD, check_score_threshold
     from spikefuse.metrics import best_threshold, threshold_sweep
@@ -88,8 +92,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steer-threshold", type=finite_float, default=DEFAULT_SCORE_THRESHOLD,
                    help="the threshold the chases steer on (the detector's own, "
                         f"{DEFAULT_SCORE_THRESHOLD})")
-    p.add_argument("--cnn-latency-ms", type=finite_float, default=None,
-                   help="CNN latency (default: the detector's, measured here, 1 thread)")
+    p.add_argument("--cnn-latency-ms", type=latency_ms_or_measured,
+                   default=PROTOCOL_CNN_LATENCY_MS,
+                   help=f"CNN latency, ms (default {PROTOCOL_CNN_LATENCY_MS:g}, the protocol's), "
+                        f"or {MEASURED!r}: the detector's, timed here, 1 thread")
     p.add_argument("--radius-px", type=finite_float, default=50.0, help="hit radius (50 px)")
     p.add_argument("--step", type=finite_float, default=0.05,
                    help="threshold step of the sweep over (0, 1) (0.05)")

@@ -1,17 +1,19 @@
-"""``spikefuse demo``: the built-in closed-loop chase protocol (one seed by default), CNN-only
-against fused.
+"""``spikefuse demo``: the built-in closed-loop chase protocol, CNN-only against fused.
 
-1. Loads the shipped default detector (:func:`spikefuse.detect.infer.default_checkpoint`) and
-   measures its latency on this host at the sim's frame size, one thread as in the chases (or
-   takes ``--cnn-latency-ms``).
-2. Flies the protocol's chases for one seed (default 0; ``--seeds 0 1 2`` is the whole
-   protocol, three times as long): both forests × the four evasive trajectories, each twice
-   from the same start — once steering on the CNN alone (run at its maximum rate), once on the
-   fusion (the SNN every epoch, the CNN on the adaptive schedule with the on-demand trigger) —
-   in ``--jobs`` processes. The simulator renders the frames and emulates the events and IMU as
+1. Loads the shipped default detector (:func:`spikefuse.detect.infer.default_checkpoint`). Its
+   latency is the protocol's, 118 ms given
+   (:data:`spikefuse.sim.chase_protocol.PROTOCOL_CNN_LATENCY_MS`, which says where it comes
+   from), so the demo's table is the same on every machine; ``--cnn-latency-ms measured`` times
+   the detector on this host instead (one thread, as in the chases), ``--cnn-latency-ms L``
+   gives another.
+2. Flies the protocol's chases (``--seeds``, default 0 1 2: the whole protocol; ``--seeds 0`` is
+   a third of it): both forests × the four evasive trajectories, each twice from the same
+   start — once steering on the CNN alone (run at its maximum rate), once on the fusion (the
+   SNN every epoch, the CNN on the adaptive schedule with the on-demand trigger) — in
+   ``--jobs`` processes. The simulator renders the frames and emulates the events and IMU as
    the predator moves. A single chase cannot show what the comparison is about (in most chases
-   both modes keep the prey in view all the time), so the demo runs every cell of a seed rather
-   than a chosen chase.
+   both modes keep the prey in view all the time), so the demo runs every cell rather than a
+   chosen chase.
 3. Prints the protocol's table per forest (time with the prey in view and in the field of view,
    escapes, accuracy and tracking accuracy of the steering stream, throughput, latency), fused
    against CNN-only run by run, and the streams of the video's chase, and writes to the output
@@ -33,15 +35,18 @@ import csv
 import time
 from pathlib import Path
 
-from spikefuse.cli.inputs import finite_float
+from spikefuse.cli.inputs import MEASURED, finite_float, latency_ms_or_measured
 from spikefuse.cli.outputs import check_output_folder
 
-HELP = "the built-in closed-loop chases (the protocol, one seed by default): CNN-only vs fused"
+HELP = "the built-in closed-loop chase protocol: CNN-only vs fused"
 
 WORLDS = ("sparse-forest", "dense-forest")
 TRAJECTORIES = ("straight", "sinusoid", "zigzag", "escape")
-"""The protocol's forests and trajectories (``spikefuse.sim.chase_protocol``'s, spelled here so
-the parser does not import the simulator; a test checks they agree)."""
+SEEDS = (0, 1, 2)
+CNN_LATENCY_MS = 118.0
+"""The protocol's forests, trajectories, seeds and CNN latency (ms) —
+``spikefuse.sim.chase_protocol``'s, spelled here so the parser does not import the simulator;
+a test checks they agree."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -51,8 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trajectories", "--trajectory", nargs="+", default=list(TRAJECTORIES),
                         choices=TRAJECTORIES,
                         help="prey trajectories (the protocol's four)")
-    parser.add_argument("--seeds", "--seed", type=int, nargs="+", default=[0],
-                        help="the protocol seeds to run (0; 0 1 2 is the whole protocol)")
+    parser.add_argument("--seeds", "--seed", type=int, nargs="+", default=list(SEEDS),
+                        help="the protocol seeds to run (0 1 2, the whole protocol; 0 alone "
+                        "takes a third of the time)")
     parser.add_argument("--seconds", type=finite_float, default=4.0, help="chase length (4.0 s)")
     parser.add_argument("--size", default="320x240", help="camera WxH in px (320x240)")
     parser.add_argument("--prey-speed", type=finite_float, default=3.0, help="prey speed (3 m/s)")
@@ -69,8 +75,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the detector finds a drone when its top score is at least this "
                         "(default: the chase's, 0.4, "
                         "spikefuse.sim.chase_protocol.CHASE_SCORE_THRESHOLD)")
-    parser.add_argument("--cnn-latency-ms", type=finite_float, default=None,
-                        help="CNN latency (default: the detector's, measured on this host)")
+    parser.add_argument("--cnn-latency-ms", type=latency_ms_or_measured, default=CNN_LATENCY_MS,
+                        help=f"CNN latency per inference in ms of simulated time (default "
+                        f"{CNN_LATENCY_MS:g}, the protocol's, given), or {MEASURED!r}: the "
+                        "detector's, timed on this host")
     parser.add_argument("--hist-bin", type=int, default=10,
                         help="the filter's layer-4 bin width in px (10)")
     parser.add_argument("--jobs", type=int, default=2,
@@ -145,18 +153,17 @@ def run(args: argparse.Namespace) -> int:
     threshold = CHASE_SCORE_THRESHOLD if args.score_threshold is None else args.score_threshold
     if args.oracle:
         what = "ground truth (oracle stand-in)"
-        latency_ms = 63.0 if args.cnn_latency_ms is None else float(args.cnn_latency_ms)
-        how = "given" if args.cnn_latency_ms is not None else "assumed (oracle)"
     else:
         from spikefuse.detect.infer import default_checkpoint
 
         ckpt = Path(args.detector) if args.detector else default_checkpoint()
         what = f"{ckpt.name}, score threshold {threshold:g}"
-        if args.cnn_latency_ms is None:
-            latency_ms = measure_chase_cnn_latency_ms(str(ckpt), args.verifier, (width, height))
-            how = "measured on this host, 1 thread"
-        else:
-            latency_ms, how = float(args.cnn_latency_ms), "given"
+    if args.cnn_latency_ms is None:  # the oracle was refused by check_chase_settings
+        latency_ms = measure_chase_cnn_latency_ms(str(ckpt), args.verifier, (width, height))
+        how = "measured on this host, 1 thread"
+    else:
+        latency_ms = float(args.cnn_latency_ms)
+        how = "given, the protocol's" if latency_ms == CNN_LATENCY_MS else "given"
     print(f"[1/3] detector: {what}; latency {latency_ms:.1f} ms ({how})")
 
     video_cell = (worlds[-1], trajectories[-1], seeds[0])

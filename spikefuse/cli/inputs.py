@@ -41,3 +41,24 @@ def finite_float(text: str) -> float:
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"must be a finite number; got {text!r}")
     return value
+
+
+MEASURED = "measured"
+"""The value of a latency option that asks for the latency to be timed on this host."""
+
+
+def latency_ms_or_measured(text: str) -> float | None:
+    """An ``argparse`` type for ``--cnn-latency-ms``: a latency in ms, or ``measured``.
+
+    Returns:
+        The latency in ms, or ``None`` for ``measured`` (to be timed on this host).
+    """
+    import argparse
+
+    if text.strip().lower() == MEASURED:
+        return None
+    try:
+        return finite_float(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"must be a latency in ms or {MEASURED!r}; got "
+                                         f"{text!r}") from None

@@ -3,9 +3,10 @@ forest.
 
 The paper's protocol (section 3.1): four evasive trajectories × the sparse and the dense forest
 × three seeds, each chase flown twice from the same start — steering on the CNN alone and on
-the fusion. ``eval/chase.py`` runs it whole (and resumes it); ``spikefuse demo`` runs its first
-seed by default. Both build :class:`ChaseJob` s and call :func:`run_chase_jobs`, so a demo chase
-and the same protocol chase are the same computation.
+the fusion, with the CNN's latency given (:data:`PROTOCOL_CNN_LATENCY_MS`). ``eval/chase.py``
+runs it (and resumes it); ``spikefuse demo`` runs it by default. Both build
+:class:`ChaseJob` s and call :func:`run_chase_jobs`, so a demo chase and the same protocol
+chase are the same computation.
 """
 
 from __future__ import annotations
@@ -44,6 +45,20 @@ trajectories, 544 frames) the threshold with the highest F1 (hit: the prey visib
 seeds 6–8, run before the change, kept it (README, "The detector's score threshold").
 :data:`spikefuse.detect.infer.DEFAULT_SCORE_THRESHOLD` (0.5) stays the detector's own default:
 it sets the real-video figures.
+"""
+
+PROTOCOL_CNN_LATENCY_MS = 118.0
+"""The CNN's latency per inference in the protocol, ms of simulated time (given, not measured).
+
+It is the shipped detector's latency as ``eval/chase.py`` measured it on the project's 2-core
+CPU host on 2026-12-14 (320×240 frames), fixed as the protocol's figure then — when the fusion
+still lost the chase at it (dense forest, in view 0.715 fused against 0.916 CNN-only). It is
+given rather than measured at every run because the simulated predator's CNN does not run on
+the machine running the simulation, and because a host measurement moves the result: on that
+host it varied from 90 to 142 ms between runs, and the fusion's lead over CNN-only depends on
+it (at 63 and 96 ms CNN-only keeps the prey in view as long; README, "latency sweep").
+``--cnn-latency-ms measured`` times the detector on the host instead
+(:func:`measure_chase_cnn_latency_ms`).
 """
 
 PRE_RECORD_SCORE_THRESHOLD = 0.5
@@ -88,7 +103,7 @@ def check_chase_settings(worlds: Sequence[str], trajectories: Sequence[str], *, 
         prey_speed_m_s: prey speed, m/s.
         prey_distance_m: prey start distance, m.
         hist_bin: the filter's layer-4 bin width, px.
-        cnn_latency_ms: the CNN's latency, ms (``None``: to be measured).
+        cnn_latency_ms: the CNN's latency, ms (``None``: to be measured on this host).
         oracle: the ground truth stands in for the detector.
         detector: a checkpoint path (``None``: the shipped one).
         score_threshold: the detector's threshold (``None``: :data:`CHASE_SCORE_THRESHOLD`).
@@ -107,6 +122,9 @@ def check_chase_settings(worlds: Sequence[str], trajectories: Sequence[str], *, 
 
     if cnn_latency_ms is not None and not cnn_latency_ms > 0:
         raise ValueError(f"--cnn-latency-ms must be > 0; got {cnn_latency_ms}")
+    if oracle and cnn_latency_ms is None:
+        raise ValueError("--cnn-latency-ms measured times the detector; the oracle has no "
+                         "latency of its own: give one in ms")
     if oracle and detector is not None:
         raise ValueError("--oracle and --detector exclude each other")
     if detector is not None and not Path(detector).is_file():
@@ -331,8 +349,9 @@ def summarize_chases(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-__all__ = ["CHASE_SCORE_THRESHOLD", "PRE_RECORD_SCORE_THRESHOLD", "PROTOCOL_SECONDS",
-           "PROTOCOL_SEEDS", "PROTOCOL_TRAJECTORIES", "PROTOCOL_WORLDS", "SUMMARY_COLUMNS",
+__all__ = ["CHASE_SCORE_THRESHOLD", "PRE_RECORD_SCORE_THRESHOLD", "PROTOCOL_CNN_LATENCY_MS",
+           "PROTOCOL_SECONDS", "PROTOCOL_SEEDS", "PROTOCOL_TRAJECTORIES", "PROTOCOL_WORLDS",
+           "SUMMARY_COLUMNS",
            "ChaseJob", "chase_fusion", "chase_setup", "check_chase_settings",
            "measure_chase_cnn_latency_ms", "row_key", "run_chase_job", "run_chase_jobs",
            "summarize_chases"]

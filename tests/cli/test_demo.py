@@ -1,4 +1,4 @@
-"""``spikefuse demo``: the protocol's chases at one seed, end to end (oracle CNN, tiny)."""
+"""``spikefuse demo``: the protocol's chases, end to end (oracle CNN, tiny, one or two seeds)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import cv2
 
 from spikefuse.cli import main
 
-ARGS = ["demo", "--oracle", "--seconds", "0.5", "--size", "96x72", "--cnn-latency-ms", "30",
-        "--worlds", "sparse-forest", "dense-forest", "--trajectories", "straight", "escape",
-        "--jobs", "1"]
+TINY = ["demo", "--oracle", "--seconds", "0.5", "--size", "96x72", "--worlds", "sparse-forest",
+        "dense-forest", "--trajectories", "straight", "escape", "--seeds", "0", "--jobs", "1"]
+ARGS = [*TINY, "--cnn-latency-ms", "30"]
 
 
 def test_demo_runs_the_cells_writes_its_outputs_and_keeps_them(tmp_path, capsys):
@@ -49,14 +49,20 @@ def test_demo_runs_the_cells_writes_its_outputs_and_keeps_them(tmp_path, capsys)
     assert main([*ARGS, "--out", str(out)]) == 1
     assert "pass --overwrite" in capsys.readouterr().err
     assert {n: (out / n).read_bytes() for n in names} == before
-    assert main([*ARGS, "--out", str(out), "--overwrite", "--worlds", "sparse-forest",
+    # at the protocol's latency, given (the default)
+    assert main([*TINY, "--out", str(out), "--overwrite", "--worlds", "sparse-forest",
                  "--seeds", "0", "1"]) == 0
     with (out / "results.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert {(r["world"], r["seed"]) for r in rows} == {("sparse-forest", "0"),
                                                       ("sparse-forest", "1")}
     assert len(rows) == 8
-    assert "seeds 0, 1" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "seeds 0, 1" in printed
+    assert "latency 118.0 ms (given, the protocol's)" in printed
+    # a CNN output comes 118 ms after the latest frame (30 fps) when the engine took it
+    assert all(118.0 <= float(r["median_latency_ms"]) <= 118.0 + 1000 / 30
+               for r in rows if r["mode"] == "cnn")
 
 
 def test_demo_refuses_bad_settings_before_writing(tmp_path, capsys):
@@ -65,6 +71,8 @@ def test_demo_refuses_bad_settings_before_writing(tmp_path, capsys):
     assert "--jobs must be ≥ 1" in capsys.readouterr().err
     assert main([*ARGS, "--seeds", "1", "-2", "--out", str(out)]) == 1
     assert "--seeds must be ≥ 0" in capsys.readouterr().err
+    assert main([*TINY, "--cnn-latency-ms", "measured", "--out", str(out)]) == 1
+    assert "the oracle has no latency of its own" in capsys.readouterr().err
     assert main([*ARGS, "--worlds", "moon", "--out", str(out)]) == 1
     assert "unknown world 'moon'" in capsys.readouterr().err
     assert main([*ARGS[:1], *ARGS[2:], "--detector", str(tmp_path / "none.pt"),

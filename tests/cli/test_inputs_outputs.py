@@ -11,7 +11,7 @@ import pytest
 
 from spikefuse.cli import main
 from spikefuse.cli.filter_cmd import apply_hfov
-from spikefuse.cli.inputs import finite_float, video_reader_options
+from spikefuse.cli.inputs import finite_float, latency_ms_or_measured, video_reader_options
 from spikefuse.cli.outputs import staged_outputs
 from spikefuse.detect.verify import load_verifier
 from spikefuse.detect.zoo import load_detector
@@ -66,6 +66,14 @@ def test_non_finite_numbers_are_refused(npz_input, tmp_path, capsys):
     assert finite_float("2.5") == 2.5
     with pytest.raises(argparse.ArgumentTypeError, match="must be a number"):
         finite_float("fast")
+
+
+def test_a_latency_is_a_number_or_measured():
+    assert latency_ms_or_measured("118") == 118.0
+    assert latency_ms_or_measured(" Measured ") is None
+    for text in ("fast", "inf", "nan"):
+        with pytest.raises(argparse.ArgumentTypeError, match="latency in ms or 'measured'"):
+            latency_ms_or_measured(text)
 
 
 def test_convert_names_the_flag_for_an_existing_output(npz_input, tmp_path, capsys):

@@ -64,9 +64,34 @@ def test_tiny_protocol_runs_and_resumes(tmp_path, chase_script, capsys):
         assert len(list(csv.DictReader(fh))) == 2
 
 
-def test_oracle_needs_a_latency(tmp_path, chase_script):
-    with pytest.raises(ValueError, match="cnn-latency-ms"):
-        chase_script.main(["--out", str(tmp_path), "--oracle"])
+def test_oracle_latency_cannot_be_measured(tmp_path, chase_script):
+    with pytest.raises(ValueError, match="oracle has no latency"):
+        chase_script.main(["--out", str(tmp_path), "--oracle", "--cnn-latency-ms", "measured"])
+    assert not (tmp_path / "settings.json").exists()
+
+
+def test_the_protocol_latency_is_the_default_and_a_measured_folder_resumes(
+        tmp_path, chase_script, capsys):
+    args = ["--out", str(tmp_path), "--worlds", "sparse-forest", "--trajectories", "straight",
+            "--seeds", "0", "--seconds", "0.2", "--size", "96x72", "--oracle", "--modes", "cnn"]
+    assert chase_script.main(args) == 0
+    assert "CNN latency 118.0 ms (given, the protocol's)" in capsys.readouterr().out
+    settings_path = tmp_path / "settings.json"
+    settings = json.loads(settings_path.read_text())
+    assert settings["cnn_latency_ms"] == 118.0
+    # a detector folder from before the default: its latency measured here, 97.5 ms
+    settings.update(oracle=False, score_threshold=0.4, cnn_latency_ms=None,
+                    measured_latency_ms=97.5)
+    settings_path.write_text(json.dumps(settings))
+    detector_args = [a for a in args if a != "--oracle"]
+    with pytest.raises(ValueError, match="--cnn-latency-ms measured"):
+        chase_script.main(detector_args)
+    # resumed at the latency it measured (nothing left to run, so nothing is timed again)
+    assert chase_script.main([*detector_args, "--cnn-latency-ms", "measured"]) == 0
+    out = capsys.readouterr().out
+    assert "CNN latency 97.5 ms (measured here when settings.json was written)" in out
+    assert "0 chases to run (1 already" in out
+    assert json.loads(settings_path.read_text())["measured_latency_ms"] == 97.5
 
 
 def test_miss_reset_is_recorded_and_old_folders_resume(tmp_path, chase_script, capsys):

@@ -11,6 +11,7 @@ import pytest
 
 from spikefuse.sim.chase_protocol import (
     CHASE_SCORE_THRESHOLD,
+    PROTOCOL_CNN_LATENCY_MS,
     PROTOCOL_SECONDS,
     PROTOCOL_SEEDS,
     PROTOCOL_TRAJECTORIES,
@@ -131,10 +132,14 @@ def test_the_demo_spells_the_protocol_as_this_module():
 
     assert demo_cmd.WORLDS == PROTOCOL_WORLDS
     assert demo_cmd.TRAJECTORIES == PROTOCOL_TRAJECTORIES
+    assert demo_cmd.SEEDS == PROTOCOL_SEEDS
+    assert demo_cmd.CNN_LATENCY_MS == PROTOCOL_CNN_LATENCY_MS
     parser = argparse.ArgumentParser()
     demo_cmd.add_arguments(parser)
     defaults = parser.parse_args([])
     assert defaults.seconds == PROTOCOL_SECONDS
-    assert defaults.seeds == [PROTOCOL_SEEDS[0]]
+    assert defaults.seeds == list(PROTOCOL_SEEDS)
+    assert defaults.cnn_latency_ms == PROTOCOL_CNN_LATENCY_MS
+    assert parser.parse_args(["--cnn-latency-ms", "measured"]).cnn_latency_ms is None
     assert defaults.worlds == list(PROTOCOL_WORLDS)
     assert defaults.trajectories == list(PROTOCOL_TRAJECTORIES)
