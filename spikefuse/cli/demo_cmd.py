@@ -3,9 +3,10 @@
 1. Loads the shipped default detector (:func:`spikefuse.detect.infer.default_checkpoint`). Its
    latency is the protocol's, 118 ms given
    (:data:`spikefuse.sim.chase_protocol.PROTOCOL_CNN_LATENCY_MS`, which says where it comes
-   from), so the demo's table is the same on every machine; ``--cnn-latency-ms measured`` times
-   the detector on this host instead (one thread, as in the chases), ``--cnn-latency-ms L``
-   gives another.
+   from), so the CNN's timing is the same on every machine (the SNN's per-epoch processing
+   time, ~0.08 ms against a 3.78 ms epoch, is still measured); ``--cnn-latency-ms measured``
+   times the detector on this host instead (one thread, as in the chases),
+   ``--cnn-latency-ms L`` gives another.
 2. Flies the protocol's chases (``--seeds``, default 0 1 2: the whole protocol; ``--seeds 0`` is
    a third of it): both forests × the four evasive trajectories, each twice from the same
    start — once steering on the CNN alone (run at its maximum rate), once on the fusion (the
@@ -23,7 +24,8 @@
    the first seed — by default the dense forest's escape, the most cluttered world and the
    most evasive prey — with events, SNN point, CNN box, fused point and suspicion).
 
-Every figure it prints is measured in the run. ``--oracle`` replaces the detector by the ground
+Every figure it prints comes from this run's chases (the CNN's latency is given unless
+``measured``). ``--oracle`` replaces the detector by the ground
 truth (a stand-in for trying the loop without a checkpoint; its CNN figures are not a
 detector's).
 """

@@ -88,6 +88,30 @@ def test_a_world_given_as_a_file_names_its_figure_by_the_file(tmp_path):
     world.write_text((worlds_dir() / "sparse-forest.yaml").read_text())
     out = tmp_path / "demo"
     assert main([*ARGS[:ARGS.index("--worlds")], "--worlds", str(world), "--trajectories",
-                 "straight", "--jobs", "1", "--out", str(out)]) == 0
+                 "straight", "--seeds", "0", "--cnn-latency-ms", "30", "--jobs", "1",
+                 "--out", str(out)]) == 0
     assert sorted(p.name for p in out.iterdir()) == sorted(
         ["results.csv", "paths_my-forest.png", "accuracy_latency.png", "chase_fused.mp4"])
+
+
+def test_a_measured_latency_times_the_shipped_detector_and_is_used(tmp_path, capsys,
+                                                                    monkeypatch):
+    from spikefuse.detect.infer import default_checkpoint
+    from spikefuse.sim import chase_protocol
+
+    calls = []
+
+    def measure(detector, verifier, size):
+        calls.append((detector, verifier, size))
+        return 30.0
+
+    monkeypatch.setattr(chase_protocol, "measure_chase_cnn_latency_ms", measure)
+    out = tmp_path / "demo"
+    assert main(["demo", "--seconds", "0.5", "--size", "96x72", "--worlds", "sparse-forest",
+                 "--trajectories", "straight", "--seeds", "0", "--jobs", "1",
+                 "--cnn-latency-ms", "measured", "--out", str(out)]) == 0
+    assert calls == [(str(default_checkpoint()), "none", (96, 72))]
+    assert "latency 30.0 ms (measured on this host, 1 thread)" in capsys.readouterr().out
+    with (out / "results.csv").open() as fh:
+        cnn = [r for r in csv.DictReader(fh) if r["mode"] == "cnn"]
+    assert all(30.0 <= float(r["median_latency_ms"]) <= 30.0 + 1000 / 30 for r in cnn)
