@@ -47,9 +47,9 @@ from spikefuse.sim.chase_protocol import (  # noqa: E402
     PROTOCOL_WORLDS,
     SUMMARY_COLUMNS,
     ChaseJob,
+    chase_cnn_latency_ms,
     chase_fusion,
     check_chase_settings,
-    measure_chase_cnn_latency_ms,
     row_key,
     run_chase_jobs,
     summarize_chases,
@@ -163,14 +163,14 @@ def main(argv: list[str] | None = None) -> int:
                          hist_bin=args.hist_bin, cnn_latency_ms=args.cnn_latency_ms,
                          oracle=args.oracle, detector=args.detector,
                          score_threshold=args.score_threshold, fusion=fusion_overrides)
-    score_threshold = None if args.oracle else CHASE_SCORE_THRESHOLD \
-        if args.score_threshold is None else args.score_threshold
+    threshold = CHASE_SCORE_THRESHOLD if args.score_threshold is None else args.score_threshold
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 
     settings = {"seconds": args.seconds, "size": [w, h], "prey_speed": args.prey_speed,
                 "prey_distance": args.prey_distance, "detector": args.detector,
-                "verifier": args.verifier, "score_threshold": score_threshold,
+                "verifier": args.verifier,
+                "score_threshold": None if args.oracle else threshold,  # the oracle has none
                 "oracle": args.oracle, "cnn_latency_ms": args.cnn_latency_ms,
                 "hist_bin": args.hist_bin, "miss_resets_suspicion": args.miss_resets_suspicion,
                 "fusion": fusion_overrides, "follow_rotation": args.follow_rotation,
@@ -215,15 +215,13 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"{out} holds chases run with other settings ({', '.join(diff)}: "
                              f"{ {k: old.get(k) for k in diff} }); use another --out, or run with "
                              f"the settings it holds{hint}")
-    if args.cnn_latency_ms is not None:
-        latency_ms = float(args.cnn_latency_ms)
-        how = "given, the protocol's" if latency_ms == PROTOCOL_CNN_LATENCY_MS else "given"
-    elif measured is not None:
+    if args.cnn_latency_ms is None and measured is not None:
         latency_ms, how = float(measured), f"measured here when {settings_path.name} was written"
     else:
-        latency_ms = measure_chase_cnn_latency_ms(args.detector, args.verifier, (w, h))
-        how = "measured here, 1 thread"
-        measured = latency_ms
+        latency_ms, how = chase_cnn_latency_ms(args.cnn_latency_ms, args.detector, args.verifier,
+                                               (w, h))
+        if args.cnn_latency_ms is None:
+            measured = latency_ms
     settings_path.write_text(json.dumps({**settings, "measured_latency_ms": measured}, indent=1))
     print(f"CNN latency {latency_ms:.1f} ms ({how}); detector: "
           f"{'oracle' if args.oracle else args.detector or 'shipped default'}")
@@ -232,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
                      latency_ms=latency_ms, seconds=args.seconds, size=(w, h),
                      prey_speed_m_s=args.prey_speed, prey_distance_m=args.prey_distance,
                      oracle=args.oracle, detector=args.detector, verifier=args.verifier,
-                     score_threshold=CHASE_SCORE_THRESHOLD if args.oracle else score_threshold,
+                     score_threshold=threshold,
                      hist_bin=args.hist_bin,
                      miss_resets_suspicion=args.miss_resets_suspicion, fusion=fusion_overrides,
                      follow_rotation=args.follow_rotation)

@@ -32,6 +32,7 @@ from spikefuse.sim.chase_protocol import (  # noqa: E402
     PROTOCOL_CNN_LATENCY_MS,
     PROTOCOL_TRAJECTORIES,
     PROTOCOL_WORLDS,
+    chase_cnn_latency_ms,
 )
 
 FRAME_COLUMNS = ("world", "trajectory", "seed", "visible", "top_score", "centre_error_px")
@@ -113,16 +114,8 @@ def main(argv: list[str] | None = None) -> int:
     names = [out / "frames.csv", out / "sweep.csv"]
     if any(n.exists() for n in names) and not args.overwrite:
         raise ValueError(f"{out} holds an earlier sweep; pass --overwrite to replace it")
-    if args.cnn_latency_ms is not None and not args.cnn_latency_ms > 0:
-        raise ValueError(f"--cnn-latency-ms must be > 0; got {args.cnn_latency_ms}")
-    if args.cnn_latency_ms is None:
-        from spikefuse.sim.chase_protocol import measure_chase_cnn_latency_ms
-
-        latency_ms = measure_chase_cnn_latency_ms(args.detector, args.verifier, (320, 240))
-        how = "measured here, 1 thread"
-    else:
-        latency_ms = float(args.cnn_latency_ms)
-        how = "given, the protocol's" if latency_ms == PROTOCOL_CNN_LATENCY_MS else "given"
+    latency_ms, how = chase_cnn_latency_ms(args.cnn_latency_ms, args.detector, args.verifier,
+                                           (320, 240))
     print(f"CNN latency {latency_ms:.1f} ms ({how}); steering at {args.steer_threshold:g}")
     jobs = [{"world": w, "trajectory": t, "seed": s, "seconds": args.seconds,
              "detector": args.detector, "verifier": args.verifier,

@@ -112,8 +112,8 @@ def run(args: argparse.Namespace) -> int:
         CHASE_SCORE_THRESHOLD,
         SUMMARY_COLUMNS,
         ChaseJob,
+        chase_cnn_latency_ms,
         check_chase_settings,
-        measure_chase_cnn_latency_ms,
         row_key,
         run_chase_jobs,
         summarize_chases,
@@ -153,19 +153,17 @@ def run(args: argparse.Namespace) -> int:
     clock = time.perf_counter()
 
     threshold = CHASE_SCORE_THRESHOLD if args.score_threshold is None else args.score_threshold
+    detector = None
     if args.oracle:
         what = "ground truth (oracle stand-in)"
     else:
         from spikefuse.detect.infer import default_checkpoint
 
         ckpt = Path(args.detector) if args.detector else default_checkpoint()
-        what = f"{ckpt.name}, score threshold {threshold:g}"
-    if args.cnn_latency_ms is None:  # the oracle was refused by check_chase_settings
-        latency_ms = measure_chase_cnn_latency_ms(str(ckpt), args.verifier, (width, height))
-        how = "measured on this host, 1 thread"
-    else:
-        latency_ms = float(args.cnn_latency_ms)
-        how = "given, the protocol's" if latency_ms == CNN_LATENCY_MS else "given"
+        detector, what = str(ckpt), f"{ckpt.name}, score threshold {threshold:g}"
+    # (measuring the oracle's latency was refused by check_chase_settings)
+    latency_ms, how = chase_cnn_latency_ms(args.cnn_latency_ms, detector, args.verifier,
+                                           (width, height))
     print(f"[1/3] detector: {what}; latency {latency_ms:.1f} ms ({how})")
 
     video_cell = (worlds[-1], trajectories[-1], seeds[0])
@@ -176,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
                          latency_ms=latency_ms, seconds=float(args.seconds),
                          size=(width, height), prey_speed_m_s=float(args.prey_speed),
                          prey_distance_m=float(args.prey_distance), oracle=args.oracle,
-                         detector=None if args.oracle else str(ckpt), verifier=args.verifier,
+                         detector=detector, verifier=args.verifier,
                          score_threshold=threshold, hist_bin=int(args.hist_bin),
                          video_path=str(tmp["chase_fused.mp4"])
                          if (world, traj, seed) == video_cell and mode == "fused" else None)

@@ -138,11 +138,11 @@ def check_chase_settings(worlds: Sequence[str], trajectories: Sequence[str], *, 
     if len({Path(w).stem for w in worlds}) < len(worlds):
         raise ValueError(f"--worlds {' '.join(worlds)}: two worlds share a name (their figures "
                          "would be named alike)")
-    for traj in trajectories:
-        sim = SimConfig(world=worlds[0], seconds=seconds, width=size[0], height=size[1],
-                        trajectory=TrajectoryConfig(kind=traj, speed_m_s=prey_speed_m_s,
-                                                    start_distance_m=prey_distance_m))
-    FilterConfig(width=size[0], height=size[1], epoch_us=sim.epoch_us, hist_bin=hist_bin)
+    sims = [SimConfig(world=worlds[0], seconds=seconds, width=size[0], height=size[1],
+                      trajectory=TrajectoryConfig(kind=traj, speed_m_s=prey_speed_m_s,
+                                                  start_distance_m=prey_distance_m))
+            for traj in trajectories]
+    FilterConfig(width=size[0], height=size[1], epoch_us=sims[0].epoch_us, hist_bin=hist_bin)
     chase_fusion(fusion or {})
 
 
@@ -160,6 +160,33 @@ def measure_chase_cnn_latency_ms(detector: str | None, verifier: str,
 
     return FrameDetector.from_checkpoint(detector, threads=1, verifier=verifier) \
         .measure_latency_ms(size)
+
+
+def chase_cnn_latency_ms(cnn_latency_ms: float | None, detector: str | None, verifier: str,
+                         size: tuple[int, int]) -> tuple[float, str]:
+    """The CNN latency a set of chases flies with, and how it was had (for the printout).
+
+    Args:
+        cnn_latency_ms: the latency given, ms, or ``None`` to measure it
+            (:func:`measure_chase_cnn_latency_ms`).
+        detector: the checkpoint to measure (``None``: the shipped one).
+        verifier: its second stage.
+        size: frame ``(W, H)``, px.
+
+    Returns:
+        ``(latency_ms, how)``, ``how`` one of ``"given, the protocol's"`` (it is
+        :data:`PROTOCOL_CNN_LATENCY_MS`), ``"given"`` and ``"measured on this host, 1 thread"``.
+
+    Raises:
+        ValueError: for a given latency ≤ 0.
+    """
+    if cnn_latency_ms is None:
+        return (measure_chase_cnn_latency_ms(detector, verifier, size),
+                "measured on this host, 1 thread")
+    if not cnn_latency_ms > 0:
+        raise ValueError(f"--cnn-latency-ms must be > 0; got {cnn_latency_ms}")
+    latency_ms = float(cnn_latency_ms)
+    return latency_ms, "given, the protocol's" if latency_ms == PROTOCOL_CNN_LATENCY_MS else "given"
 
 
 @dataclass(frozen=True)
@@ -351,7 +378,6 @@ def summarize_chases(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
 
 __all__ = ["CHASE_SCORE_THRESHOLD", "PRE_RECORD_SCORE_THRESHOLD", "PROTOCOL_CNN_LATENCY_MS",
            "PROTOCOL_SECONDS", "PROTOCOL_SEEDS", "PROTOCOL_TRAJECTORIES", "PROTOCOL_WORLDS",
-           "SUMMARY_COLUMNS",
-           "ChaseJob", "chase_fusion", "chase_setup", "check_chase_settings",
-           "measure_chase_cnn_latency_ms", "row_key", "run_chase_job", "run_chase_jobs",
-           "summarize_chases"]
+           "SUMMARY_COLUMNS", "ChaseJob", "chase_cnn_latency_ms", "chase_fusion", "chase_setup",
+           "check_chase_settings", "measure_chase_cnn_latency_ms", "row_key", "run_chase_job",
+           "run_chase_jobs", "summarize_chases"]

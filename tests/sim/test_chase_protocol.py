@@ -18,6 +18,7 @@ from spikefuse.sim.chase_protocol import (
     PROTOCOL_WORLDS,
     SUMMARY_COLUMNS,
     ChaseJob,
+    chase_cnn_latency_ms,
     chase_fusion,
     row_key,
     run_chase_jobs,
@@ -143,3 +144,16 @@ def test_the_demo_spells_the_protocol_as_this_module():
     assert parser.parse_args(["--cnn-latency-ms", "measured"]).cnn_latency_ms is None
     assert defaults.worlds == list(PROTOCOL_WORLDS)
     assert defaults.trajectories == list(PROTOCOL_TRAJECTORIES)
+
+
+def test_the_chase_latency_is_given_or_measured(monkeypatch):
+    from spikefuse.sim import chase_protocol
+
+    assert chase_cnn_latency_ms(118.0, None, "none", (320, 240)) == (118.0, "given, the protocol's")
+    assert chase_cnn_latency_ms(30, None, "none", (320, 240)) == (30.0, "given")
+    with pytest.raises(ValueError, match="must be > 0"):
+        chase_cnn_latency_ms(0.0, None, "none", (320, 240))
+    monkeypatch.setattr(chase_protocol, "measure_chase_cnn_latency_ms",
+                        lambda detector, verifier, size: 97.5 if size == (96, 72) else 0.0)
+    assert chase_cnn_latency_ms(None, "d.pt", "none", (96, 72)) == (
+        97.5, "measured on this host, 1 thread")
