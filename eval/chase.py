@@ -37,10 +37,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from spikefuse.sim.chase import CHASE_MODES, ChaseConfig  # noqa: E402
 from spikefuse.sim.chase_protocol import (  # noqa: E402
     CHASE_SCORE_THRESHOLD,
+    PAIRED_MODES,
     PRE_RECORD_SCORE_THRESHOLD,
     PROTOCOL_CNN_LATENCY_MS,
+    PROTOCOL_MODES,
     PROTOCOL_SECONDS,
     PROTOCOL_SEEDS,
     PROTOCOL_TRAJECTORIES,
@@ -61,6 +64,9 @@ from spikefuse.sim.chase_report import (  # noqa: E402
     paired_in_view,
 )
 
+MODE_NAMES = "tracker"
+"""What the mode names of a folder mean (``settings.json``): ``fused`` is the target tracker
+with events; folders written before it (``fused`` was Algorithm 2) are refused on resume."""
 
 def parse_fusion_overrides(items: list[str]) -> dict:
     """``FIELD=VALUE`` strings to :class:`~spikefuse.fusion.FusionConfig` keyword arguments.
@@ -79,23 +85,39 @@ def parse_fusion_overrides(items: list[str]) -> dict:
     """
     from spikefuse.fusion.tracker import FusionConfig
 
-    names = {f.name for f in dataclasses.fields(FusionConfig)}
+    for item in items:
+        if item.partition("=")[0].strip() == "miss_resets_suspicion":
+            raise ValueError("--fusion: use --miss-resets-suspicion for miss_resets_suspicion")
+    out = parse_overrides(items, FusionConfig, "--fusion", ChaseConfig().fusion)
+    effective_fusion(out, miss_resets_suspicion=False)
+    return out
+
+
+def parse_overrides(items: list[str], cls: type, flag: str, base=None) -> dict:
+    """``FIELD=VALUE`` strings to keyword arguments of the dataclass ``cls``, checked by
+    applying them to ``base`` (an instance; default ``cls()``; values are JSON, else text).
+
+    Raises:
+        ValueError: for an item without ``=``, an unknown field or a value ``cls`` rejects.
+    """
+    names = {f.name for f in dataclasses.fields(cls)}
     out: dict = {}
     for item in items:
         key, sep, text = item.partition("=")
         key = key.strip()
         if not sep or not key:
-            raise ValueError(f"--fusion takes FIELD=VALUE; got {item!r}")
+            raise ValueError(f"{flag} takes FIELD=VALUE; got {item!r}")
         if key not in names:
-            raise ValueError(f"--fusion: {key!r} is not a FusionConfig field "
+            raise ValueError(f"{flag}: {key!r} is not a {cls.__name__} field "
                              f"({', '.join(sorted(names))})")
-        if key == "miss_resets_suspicion":
-            raise ValueError("--fusion: use --miss-resets-suspicion for miss_resets_suspicion")
         try:
             out[key] = json.loads(text)
         except json.JSONDecodeError:
             out[key] = text
-    effective_fusion(out, miss_resets_suspicion=False)
+    try:
+        dataclasses.replace(cls() if base is None else base, **out)
+    except TypeError as exc:
+        raise ValueError(f"{flag}: {exc}") from None
     return out
 
 
@@ -113,8 +135,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--worlds", nargs="+", default=list(PROTOCOL_WORLDS))
     p.add_argument("--trajectories", nargs="+", default=list(PROTOCOL_TRAJECTORIES))
     p.add_argument("--seeds", type=int, nargs="+", default=list(PROTOCOL_SEEDS))
-    p.add_argument("--modes", nargs="+", default=["cnn", "fused"], choices=("cnn", "fused",
-                                                                             "snn"))
+    p.add_argument("--modes", nargs="+", default=list(PROTOCOL_MODES), choices=CHASE_MODES,
+                   help="steering modes (default: " + " ".join(PROTOCOL_MODES) + "; "
+                        "spikefuse.sim.chase.CHASE_MODES)")
     p.add_argument("--seconds", type=finite_float, default=PROTOCOL_SECONDS,
                    help=f"chase length ({PROTOCOL_SECONDS:g} s, the protocol's)")
     p.add_argument("--size", default="320x240", help="camera WxH (320x240)")
@@ -145,6 +168,12 @@ def main(argv: list[str] | None = None) -> int:
                    help="other FusionConfig settings over the chase's (40 px radii), e.g. "
                         "anchor_follows_snn=false consistent_output=anchor (the paper's "
                         "pseudo-code); values are JSON (true, false, null, numbers) or text")
+    p.add_argument("--tracker", nargs="+", default=[], metavar="FIELD=VALUE",
+                   help="TrackerConfig settings over the chase's (the tracker modes), e.g. "
+                        "event_noise_box_frac=1.0; values are JSON")
+    p.add_argument("--readout", nargs="+", default=[], metavar="FIELD=VALUE",
+                   help="ReadoutConfig settings over the chase's (fused, falanga), e.g. "
+                        "max_half_size_px=24")
     p.add_argument("--no-follow-rotation", dest="follow_rotation", action="store_false",
                    help="the fusion uses the CNN's positions as the detector gave them, not "
                         "moved with the predator's rotation since their frame (the gyro; "
@@ -155,6 +184,11 @@ def main(argv: list[str] | None = None) -> int:
     for name in ("worlds", "trajectories", "seeds", "modes"):  # each chase once
         setattr(args, name, list(dict.fromkeys(getattr(args, name))))
     fusion_overrides = parse_fusion_overrides(args.fusion)
+    from spikefuse.fusion.kalman import TrackerConfig
+    from spikefuse.fusion.readout import ReadoutConfig
+
+    tracker_overrides = parse_overrides(args.tracker, TrackerConfig, "--tracker")
+    readout_overrides = parse_overrides(args.readout, ReadoutConfig, "--readout")
     w, h = (int(v) for v in args.size.lower().split("x"))
     if args.jobs < 1 or not args.seconds > 0:
         raise ValueError("--jobs must be ≥ 1 and --seconds > 0")
@@ -174,7 +208,12 @@ def main(argv: list[str] | None = None) -> int:
                 "oracle": args.oracle, "cnn_latency_ms": args.cnn_latency_ms,
                 "hist_bin": args.hist_bin, "miss_resets_suspicion": args.miss_resets_suspicion,
                 "fusion": fusion_overrides, "follow_rotation": args.follow_rotation,
-                "fusion_config": effective_fusion(fusion_overrides, args.miss_resets_suspicion)}
+                "fusion_config": effective_fusion(fusion_overrides, args.miss_resets_suspicion),
+                "mode_names": MODE_NAMES,
+                "tracker_config": dataclasses.asdict(dataclasses.replace(
+                    ChaseConfig().tracker, **tracker_overrides)),
+                "readout_config": dataclasses.asdict(dataclasses.replace(
+                    ChaseConfig().readout, **readout_overrides))}
     csv_path = out / "results.csv"
     done: dict[tuple, dict] = {}
     fields = [*ROW_COLUMNS, "wall_s"]
@@ -199,6 +238,9 @@ def main(argv: list[str] | None = None) -> int:
         old.setdefault("miss_resets_suspicion", False)  # folders written before the options
         old.setdefault("fusion", {})
         old.setdefault("follow_rotation", False)
+        old.setdefault("mode_names", "fused was Algorithm 2")  # folders before the tracker
+        old.setdefault("tracker_config", None)
+        old.setdefault("readout_config", None)
         # the oracle has no threshold; detector folders from before it was recorded ran at 0.5
         old["score_threshold"] = None if old.get("oracle") else old.get(
             "score_threshold", PRE_RECORD_SCORE_THRESHOLD)
@@ -233,7 +275,8 @@ def main(argv: list[str] | None = None) -> int:
                      score_threshold=threshold,
                      hist_bin=args.hist_bin,
                      miss_resets_suspicion=args.miss_resets_suspicion, fusion=fusion_overrides,
-                     follow_rotation=args.follow_rotation)
+                     follow_rotation=args.follow_rotation, tracker=tracker_overrides,
+                     readout=readout_overrides)
             for world in args.worlds for traj in args.trajectories for seed in args.seeds
             for mode in args.modes if (world, traj, str(seed), mode) not in done]
     print(f"{len(jobs)} chases to run ({len(done)} already in {csv_path})")
@@ -255,18 +298,20 @@ def main(argv: list[str] | None = None) -> int:
 
     rows = list(done.values())
     table = format_rows(summarize_chases(rows), SUMMARY_COLUMNS)
-    pairs = paired_in_view([r for r in rows if r["mode"] == "cnn"],
-                           [r for r in rows if r["mode"] == "fused"])
     print(table)
     paired = ""
-    if pairs:
+    for base, other in PAIRED_MODES:
+        pairs = paired_in_view([r for r in rows if r["mode"] == base],
+                               [r for r in rows if r["mode"] == other])
+        if not pairs:
+            continue
         paired_table = format_rows(pairs, PAIRED_COLUMNS)
-        print(f"fused against CNN-only, run by run (same prey path):\n{paired_table}")
-        paired = (
-            "\n\nTime in view, fused against CNN-only run by run (same world, trajectory and "
-            "seed): runs fused kept the prey in view longer / shorter / as long, the mean "
-            "difference (share of a run) and the two-sided sign test's p on longer against "
-            f"shorter.\n\n```\n{paired_table}\n```")
+        print(f"{other} against {base}, run by run (same prey path):\n{paired_table}")
+        paired += (
+            f"\n\nTime in view, {other} against {base} run by run (same world, trajectory "
+            f"and seed): runs {other} kept the prey in view longer / shorter / as long, the "
+            "mean difference (share of a run) and the two-sided sign test's p on longer "
+            f"against shorter.\n\n```\n{paired_table}\n```")
     _figures(out, traces)
     (out / "summary.md").write_text(
         f"# Chase protocol\n\n{len(rows)} chases, {args.seconds:g} s each, {w}×{h}, CNN "

@@ -46,7 +46,9 @@ WORLDS = ("sparse-forest", "dense-forest")
 TRAJECTORIES = ("straight", "sinusoid", "zigzag", "escape")
 SEEDS = (0, 1, 2)
 CNN_LATENCY_MS = 118.0
-"""The protocol's forests, trajectories, seeds and CNN latency (ms) —
+MODES = ("cnn", "cnn-track", "alg2", "fused")
+CHOICES_MODES = ("fused", "cnn-track", "falanga", "alg2", "cnn", "snn")
+"""The protocol's forests, trajectories, seeds, CNN latency (ms) and modes —
 ``spikefuse.sim.chase_protocol``'s, spelled here so the parser does not import the simulator;
 a test checks they agree."""
 
@@ -61,6 +63,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", "--seed", type=int, nargs="+", default=list(SEEDS),
                         help="the protocol seeds to run (0 1 2, the whole protocol; 0 alone "
                         "takes a third of the time)")
+    parser.add_argument("--modes", nargs="+", default=list(MODES), choices=CHOICES_MODES,
+                        help="steering modes (the protocol's: " + " ".join(MODES) + ")")
     parser.add_argument("--seconds", type=finite_float, default=4.0, help="chase length (4.0 s)")
     parser.add_argument("--size", default="320x240", help="camera WxH in px (320x240)")
     parser.add_argument("--prey-speed", type=finite_float, default=3.0, help="prey speed (3 m/s)")
@@ -110,6 +114,7 @@ def run(args: argparse.Namespace) -> int:
     from spikefuse.cli.outputs import staged_outputs
     from spikefuse.sim.chase_protocol import (
         CHASE_SCORE_THRESHOLD,
+        PAIRED_MODES,
         SUMMARY_COLUMNS,
         ChaseJob,
         chase_cnn_latency_ms,
@@ -136,6 +141,8 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise ValueError(f"--jobs must be ≥ 1; got {args.jobs}")
     worlds = list(dict.fromkeys(args.worlds))
+    modes = list(dict.fromkeys(args.modes))
+    video_mode = "fused" if "fused" in modes else modes[-1]
     trajectories = list(dict.fromkeys(args.trajectories))
     check_chase_settings(worlds, trajectories, seconds=float(args.seconds),
                          size=(width, height), prey_speed_m_s=float(args.prey_speed),
@@ -177,9 +184,9 @@ def run(args: argparse.Namespace) -> int:
                          detector=detector, verifier=args.verifier,
                          score_threshold=threshold, hist_bin=int(args.hist_bin),
                          video_path=str(tmp["chase_fused.mp4"])
-                         if (world, traj, seed) == video_cell and mode == "fused" else None)
+                         if (world, traj, seed) == video_cell and mode == video_mode else None)
                 for world in worlds for traj in trajectories for seed in seeds
-                for mode in ("cnn", "fused")]
+                for mode in modes]
         rows, traces = [], {}
         for k, (job, row, trace) in enumerate(run_chase_jobs(jobs, args.jobs), 1):
             rows.append(row)
@@ -196,24 +203,27 @@ def run(args: argparse.Namespace) -> int:
             w.writerows(rows)
         for world in worlds:
             cell = (world, video_cell[1], str(seeds[0]))
-            plot_chase_cell({m: traces[(*cell, m)] for m in ("cnn", "fused")},
+            plot_chase_cell({m: traces[(*cell, m)] for m in modes},
                             tmp[f"paths_{Path(world).stem}.png"],
                             f"{world}, {video_cell[1]} prey, seed {seeds[0]}")
         plot_accuracy_latency(protocol_points(list(traces.values())),
                               tmp["accuracy_latency.png"],
                               f"chase protocol, {seeds_text}: accuracy vs latency")
 
-    print(f"[3/3] closed-loop chases, steering on CNN-only vs fused, {seeds_text} "
+    print(f"[3/3] closed-loop chases, steering on {', '.join(modes)}, {seeds_text} "
           f"(measured in this run; in_view, in_fov: means over the chases, escapes: total, "
-          f"others: medians):")
+          f"others: medians; errors in px):")
     print(format_rows(summarize_chases(rows), SUMMARY_COLUMNS))
-    print("fused against CNN-only, chase by chase (same prey path): time in view")
-    print(format_rows(paired_in_view([r for r in rows if r["mode"] == "cnn"],
-                                     [r for r in rows if r["mode"] == "fused"]),
-                      PAIRED_COLUMNS))
-    print(f"streams of the fused chase in the video ({video_cell[0]}, {video_cell[1]}, seed "
-          f"{video_cell[2]}):")
-    print(format_rows(traces[(video_cell[0], video_cell[1], str(video_cell[2]), "fused")].streams,
+    for base, other in PAIRED_MODES:
+        if base in modes and other in modes:
+            print(f"{other} against {base}, chase by chase (same prey path): time in view")
+            print(format_rows(paired_in_view([r for r in rows if r["mode"] == base],
+                                             [r for r in rows if r["mode"] == other]),
+                              PAIRED_COLUMNS))
+    print(f"streams of the {video_mode} chase in the video ({video_cell[0]}, {video_cell[1]}, "
+          f"seed {video_cell[2]}):")
+    print(format_rows(traces[(video_cell[0], video_cell[1], str(video_cell[2]),
+                              video_mode)].streams,
                       ("stream", "outputs", "accuracy", "tracking_accuracy", "recall",
                        "throughput_hz", "median_latency_ms")))
     print(f"wrote {', '.join(names)} to {out}/ in {time.perf_counter() - clock:.1f} s")

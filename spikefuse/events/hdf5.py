@@ -15,6 +15,9 @@ Layout (format ``"spikefuse-recording"``, version 1; every time is int64 µs)::
                            attrs: index_us, t_index0_us (like DSEC's ``ms_to_idx``)
     /imu/{t_us, gyro, accel}           gyro rad/s (N, 3), accel m/s² (N, 3), accel optional
     /self_velocity/{t_us, v}           (v_h, v_v) px/s, (N, 2) float64
+    /linear_velocity/{t_us, v}         the camera's own (T_x, T_y, T_z) m/s, camera axes
+                                       (x right, y down, z forward), (N, 3) float64; optional
+                                       (files without it read as ``linear_velocity=None``)
     /depth/{t_us, values}              metres, (N, H, W) float32, one map per chunk
     /frames/{t_us, rgb}                (N, H_f, W_f, 3) uint8, one frame per chunk — or, instead
                                        of ``rgb``, attrs ``frames_video`` on ``/frames`` (a video
@@ -1043,6 +1046,25 @@ class Hdf5RecordingWriter:
         _new_dataset(g, "t_us", data=series.t_us)
         _new_dataset(g, "v", data=v)
 
+    def set_linear_velocity(self, series: SampleHoldSeries) -> None:
+        """Writes the camera's linear velocity: ``(T_x, T_y, T_z)`` m/s in camera axes per
+        reading, ``(N, 3)``, as ``/linear_velocity/{t_us, v}``.
+
+        Raises:
+            ValueError: for anything but a :class:`SampleHoldSeries` of ``(N, 3)`` readings,
+                or when it was already written.
+        """
+        if not isinstance(series, SampleHoldSeries):
+            raise ValueError(
+                f"set_linear_velocity expects a SampleHoldSeries; got {type(series).__name__}"
+            )
+        v = np.asarray(series.values[:], dtype=np.float64)
+        if v.shape != (len(series), 3):
+            raise ValueError(f"linear_velocity readings must be (N, 3) m/s; got {v.shape}")
+        g = self._create_stream("linear_velocity")
+        _new_dataset(g, "t_us", data=series.t_us)
+        _new_dataset(g, "v", data=v)
+
     def set_ground_truth(self, gt: GroundTruth) -> None:
         """Writes the target ground truth (centre px, box px, visibility, distance m)."""
         if not isinstance(gt, GroundTruth):
@@ -1268,6 +1290,8 @@ def _write_recording(
         writer.set_imu(recording.imu)
     if recording.self_velocity is not None:
         writer.set_self_velocity(recording.self_velocity)
+    if recording.linear_velocity is not None:
+        writer.set_linear_velocity(recording.linear_velocity)
     if recording.depth is not None:
         writer.set_depth(recording.depth)
     if recording.frames is not None and frames != "drop":
@@ -1400,6 +1424,7 @@ def convert_to_hdf5(
             rec.sensor_size,
             imu=rec.imu,
             self_velocity=rec.self_velocity,
+            linear_velocity=rec.linear_velocity,
             depth=rec.depth,
             frames=rec.frames,
             ground_truth=rec.ground_truth,
@@ -1851,11 +1876,11 @@ def read_hdf5(
 
     Events stay on disk (:class:`Hdf5EventSource`); depth maps and frames stay lazy
     (:class:`Hdf5Array` or video-backed values in their
-    :class:`~spikefuse.events.series.SampleHoldSeries`); IMU, self-velocity and ground truth
-    are read into memory. Frames stored as a sibling video (``frames_video``) are read lazily
-    with :class:`spikefuse.events.video.VideoFrames`; when that video is missing the recording
-    is read without frames, with a warning. Close the recording (or use ``with``) to close the
-    file.
+    :class:`~spikefuse.events.series.SampleHoldSeries`); IMU, self-velocity, linear velocity
+    and ground truth are read into memory. Frames stored as a sibling video (``frames_video``)
+    are read lazily with :class:`spikefuse.events.video.VideoFrames`; when that video is
+    missing the recording is read without frames, with a warning. Close the recording (or use
+    ``with``) to close the file.
 
     Args:
         path: the ``.h5`` file.
@@ -2068,6 +2093,15 @@ def _read_project(f, path, sensor_size, block_events, closers, cache_bytes) -> R
                 raise ValueError(f"v must be (N, 2) px/s; got shape {v.shape}")
             kwargs["self_velocity"] = SampleHoldSeries(
                 _read_array(g, "t_us", path, "/self_velocity", "iu"), v, "self_velocity"
+            )
+    g = _group(f, "linear_velocity", path)
+    if g is not None:
+        with _prefixed(path, "/linear_velocity"):
+            v = _read_array(g, "v", path, "/linear_velocity", "fiu").astype(np.float64)
+            if v.ndim != 2 or v.shape[1:] != (3,):
+                raise ValueError(f"v must be (N, 3) m/s; got shape {v.shape}")
+            kwargs["linear_velocity"] = SampleHoldSeries(
+                _read_array(g, "t_us", path, "/linear_velocity", "iu"), v, "linear_velocity"
             )
     g = _group(f, "depth", path)
     if g is not None:

@@ -254,6 +254,10 @@ class Recording:
         sensor_size: ``(W, H)`` of the event sensor in px.
         imu: gyroscope/accelerometer readings, or ``None``.
         self_velocity: ``(v_h, v_v)`` in px/s per reading, shape ``(N, 2)``, or ``None``.
+        linear_velocity: the camera's own linear velocity ``(T_x, T_y, T_z)`` in m/s, camera
+            axes (x right, y down, z forward), per reading, shape ``(N, 3)`` — as the flight
+            controller knows it (e.g. at the IMU rate) — or ``None`` (files without it).
+            Keyword-only.
         depth: depth maps in m, shape ``(N, H, W)``, aligned to the event sensor, or ``None``.
         frames: RGB frames, uint8 ``(N, H_f, W_f, 3)`` — a numpy array or a lazy array-like
             (an h5py dataset, :class:`~spikefuse.events.video.VideoFrames`) — or ``None``.
@@ -266,6 +270,7 @@ class Recording:
     sensor_size: tuple[int, int]
     imu: ImuData | None = None
     self_velocity: SampleHoldSeries | None = None
+    linear_velocity: SampleHoldSeries | None = field(default=None, kw_only=True)
     depth: SampleHoldSeries | None = None
     frames: SampleHoldSeries | None = None
     ground_truth: GroundTruth | None = None
@@ -294,6 +299,14 @@ class Recording:
             shape = tuple(np.shape(self.self_velocity.values)[1:])
             if shape != (2,):
                 raise ValueError(f"self_velocity readings must be (v_h, v_v); got shape {shape}")
+        if self.linear_velocity is not None:
+            if not isinstance(self.linear_velocity, SampleHoldSeries):
+                raise ValueError(f"linear_velocity must be a SampleHoldSeries; got "
+                                 f"{type(self.linear_velocity).__name__}")
+            shape = tuple(np.shape(self.linear_velocity.values)[1:])
+            if shape != (3,):
+                raise ValueError(f"linear_velocity readings must be (T_x, T_y, T_z) m/s; got "
+                                 f"shape {shape}")
         if self.frames is not None:
             shape = tuple(np.shape(self.frames.values)[1:])
             if len(shape) != 3 or shape[2] != 3:
@@ -332,12 +345,14 @@ class Recording:
         return self.t_end_us - self.t_start_us
 
     def _timed_streams(self):
-        return (self.imu, self.self_velocity, self.depth, self.frames, self.ground_truth)
+        return (self.imu, self.self_velocity, self.linear_velocity, self.depth, self.frames,
+                self.ground_truth)
 
     def streams(self) -> list[str]:
         """Names of the streams present, in a fixed order."""
         names = ["events"]
-        for name in ("imu", "self_velocity", "depth", "frames", "ground_truth", "intrinsics"):
+        for name in ("imu", "self_velocity", "linear_velocity", "depth", "frames",
+                     "ground_truth", "intrinsics"):
             if getattr(self, name) is not None:
                 names.append(name)
         return names
@@ -371,7 +386,7 @@ class Recording:
             out["imu_samples"] = len(self.imu)
             out["imu_rate_hz"] = self.imu.rate_hz
             out["gyro_max_abs_rad_s"] = float(np.abs(self.imu.gyro).max())
-        for name in ("self_velocity", "depth", "frames", "ground_truth"):
+        for name in ("self_velocity", "linear_velocity", "depth", "frames", "ground_truth"):
             s = getattr(self, name)
             if s is not None:
                 out[f"{name}_samples"] = len(s)

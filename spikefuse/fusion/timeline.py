@@ -21,6 +21,12 @@ Time is simulated, in µs, on one clock (DESIGN.md, "Fusion (Algorithm 2), time 
   to the epoch's end, and the held anchor is moved from one epoch end to the next
   (:mod:`spikefuse.fusion.ego`). The CNN stream keeps the detector's positions.
 
+- With a target tracker (``tracker`` given, a moving camera's ``intrinsics`` too) the fused
+  stream is the tracker's (:mod:`spikefuse.fusion.kalman`) instead of Algorithm 2's: every CNN
+  result is applied as of its frame's capture, and with a ``readout`` the epoch's events give
+  a local measurement in the tracker's gate (:mod:`spikefuse.fusion.readout`). Without a
+  readout it is "CNN + tracker", the strong baseline.
+
 The engine is advanced lazily at each fusion step, so a closed-loop caller (the chase) can feed
 epochs as they happen; :func:`run_timeline` is the offline wrapper over precomputed SNN outputs.
 Three streams come out, each output with its availability time and its latency (availability
@@ -37,10 +43,22 @@ from typing import Any, Literal, NamedTuple, Protocol
 
 import numpy as np
 
-from spikefuse.events.types import DEFAULT_EPOCH_US
+from spikefuse.events.types import DEFAULT_EPOCH_US, empty_events
 from spikefuse.fusion.ego import RotationHistory, as_angular_velocity, rotate_pixel
+from spikefuse.fusion.kalman import EgoMotion, Measurement, TargetTracker, TrackerConfig
+from spikefuse.fusion.motion import as_camera
+from spikefuse.fusion.readout import (
+    EventBuffer,
+    ReadoutConfig,
+    readout_function,
+    window_half_size_px,
+)
 from spikefuse.fusion.tracker import (
+    SOURCE_NONE,
+    SOURCE_TRACK,
+    SOURCE_TRACK_EVENT,
     CnnResult,
+    FusedOutput,
     FusionConfig,
     FusionTracker,
     is_real_number,
@@ -245,10 +263,17 @@ class FusionTimeline:
             detection whose direction has turned behind the camera is dropped, not taken as a
             miss). The CNN stream keeps the raw results. ``None``: positions are not moved (a
             static camera).
+        tracker: the target tracker's settings: the fused stream is then the tracker's
+            (needs ``intrinsics``); ``None``: Algorithm 2 (``fusion``).
+        readout: the local event readout feeding the tracker (needs ``tracker``; :meth:`step`
+            then takes the epoch's events); ``None``: the tracker sees the CNN only.
+        apply_readout: the readouts update the tracker; ``False``: they are only recorded in
+            ``readout_log`` (``(t_us, position, strength, predicted position, window half
+            size px, box px)`` per readout), to estimate their noise from data.
 
     Raises:
-        ValueError: for a negative latency, or ``intrinsics`` without finite ``fx, fy > 0, cx,
-            cy``.
+        ValueError: for a negative latency, ``intrinsics`` without finite ``fx, fy > 0, cx,
+            cy``, a tracker without intrinsics or a readout without a tracker.
     """
 
     def __init__(
@@ -262,7 +287,14 @@ class FusionTimeline:
         fusion_latency_us: int = 0,
         start_us: int = 0,
         intrinsics: Any = None,
+        tracker: TrackerConfig | None = None,
+        readout: ReadoutConfig | None = None,
+        apply_readout: bool = True,
     ) -> None:
+        if tracker is None and readout is not None:
+            raise ValueError("an event readout feeds the target tracker: give tracker too")
+        if tracker is not None and intrinsics is None:
+            raise ValueError("the target tracker needs the camera's intrinsics")
         for name, v in (("cnn_latency_us", cnn_latency_us), ("snn_latency_us", snn_latency_us),
                         ("fusion_latency_us", fusion_latency_us)):
             if not (int(v) == v and v >= 0):
@@ -299,6 +331,15 @@ class FusionTimeline:
                 raise ValueError(f"intrinsics need finite fx, fy > 0, cx, cy; got "
                                  f"{self._camera!r}")
             self._rotation = RotationHistory(int(start_us))
+        self.target: TargetTracker | None = None
+        self.readout = readout
+        self.apply_readout = bool(apply_readout)
+        self.readout_log: list[tuple] = []
+        self._events: EventBuffer | None = None
+        if tracker is not None:
+            self.target = TargetTracker(as_camera(intrinsics), tracker, int(start_us))
+            if readout is not None:
+                self._events = EventBuffer(readout.epochs)
 
     @property
     def rotation(self) -> RotationHistory | None:
@@ -332,6 +373,38 @@ class FusionTimeline:
                 r = r._replace(position=p, box=box)
             moved.append(r)
         return tuple(moved)
+
+    def _track(self, e: int, omega_cam_rad_s: Any, results: tuple[CnnResult, ...],
+               events: np.ndarray | None, alg2: FusedOutput) -> FusedOutput:
+        """One step of the target tracker at the epoch end ``e``: the CNN results as of their
+        frames, the event readout in the gate; its output replaces Algorithm 2's."""
+        ego = EgoMotion(tuple(float(v) for v in omega_cam_rad_s))
+        measurement = None
+        if self._events is not None:
+            self._events.add(events if events is not None else empty_events(), e, omega_cam_rad_s)
+            pred = self.target.prediction(e, ego, results)
+            if pred is not None:
+                st = self.target.state
+                box = st.box_px if st.box_px > 0 else self.target.config.default_box_px
+                half = window_half_size_px(pred[1], self.readout)
+                found = readout_function(self.readout.kind)(
+                    self._events, self.target.camera, (float(pred[0][0]), float(pred[0][1])),
+                    half, box, self.readout)
+                if found is not None:
+                    self.readout_log.append((e, found.position, found.strength,
+                                             (float(pred[0][0]), float(pred[0][1])), half, box))
+                    measurement = Measurement(e, found.position,
+                                              self.target.config.noise_px("event", box), "event")
+                    if not self.apply_readout:
+                        measurement = None
+        out = self.target.step(e, ego, results, measurement)
+        nan = (float("nan"), float("nan"))
+        if not out.found:
+            return FusedOutput(False, nan, SOURCE_NONE, alg2.suspicion, alg2.request_cnn, False,
+                               e, alg2.snn_trusted)
+        source = SOURCE_TRACK_EVENT if out.event_accepted else SOURCE_TRACK
+        return FusedOutput(True, out.position, source, alg2.suspicion, alg2.request_cnn,
+                           out.event_accepted, min(out.data_t_us, e), alg2.snn_trusted)
 
     def _next_start(self) -> int | None:
         """When the next inference would start (ignoring frame availability)."""
@@ -378,7 +451,7 @@ class FusionTimeline:
 
     def step(self, epoch_end_us: int, snn_found: bool,
              snn_position: tuple[float, float],
-             omega_cam_rad_s: Any = None) -> TimelineStep:
+             omega_cam_rad_s: Any = None, events: np.ndarray | None = None) -> TimelineStep:
         """One SNN epoch: advance the engine to the output's availability, fuse, record.
 
         Args:
@@ -387,6 +460,7 @@ class FusionTimeline:
             snn_position: the SNN position ``(x, y)`` px.
             omega_cam_rad_s: with ``intrinsics``: the gyro's angular velocity over the epoch
                 (since the previous epoch end), rad/s, camera frame ``(3,)``; else ignored.
+            events: with a ``readout``: the epoch's events (``EVENT_DTYPE``); ``None``: none.
 
         Returns:
             The :class:`TimelineStep` (its ``cnn_results`` as the fusion received them: moved
@@ -417,6 +491,7 @@ class FusionTimeline:
             cnn.position.append(r.position)
             cnn.found.append(r.found)
             cnn.latency_us.append(r.available_t_us - r.frame_t_us)
+        raw_results = results
         if self._rotation is not None:
             results = self._follow_rotation(e, omega_cam_rad_s, results)
         snn_pos = (float(snn_position[0]), float(snn_position[1]))
@@ -426,6 +501,8 @@ class FusionTimeline:
         snn.found.append(bool(snn_found))
         snn.latency_us.append(a - e)
         out = self.tracker.step(bool(snn_found), snn_pos, a, results, data_t_us=e)
+        if self.target is not None:
+            out = self._track(e, omega_cam_rad_s, raw_results, events, out)
         f_t = a + self.fusion_latency_us
         fused = self.streams["fused"]
         fused.t_us.append(f_t)
@@ -467,6 +544,7 @@ def run_timeline(
     start_us: int | None = None,
     omega_cam_rad_s: Sequence[Sequence[float]] | np.ndarray | None = None,
     intrinsics: Any = None,
+    tracker: TrackerConfig | None = None,
 ) -> FusionTimeline:
     """Runs the timeline over precomputed SNN outputs (offline).
 
@@ -486,6 +564,9 @@ def run_timeline(
         omega_cam_rad_s: with ``intrinsics``: the gyro's angular velocity per epoch, rad/s,
             camera frame, shape ``(N, 3)`` (see :class:`FusionTimeline`).
         intrinsics: the camera's intrinsics to follow its rotation, or ``None``.
+        tracker: the target tracker's settings (needs ``intrinsics``): the fused stream is
+            then "CNN + tracker" (offline there are no events for a readout); ``None``:
+            Algorithm 2.
 
     Returns:
         The finished :class:`FusionTimeline` (``streams``, ``cnn_runs``).
@@ -515,7 +596,7 @@ def run_timeline(
         else:
             start_us = frames.t_us[0] if frames.t_us else 0
     tl = FusionTimeline(frames, detect, cnn_latency_us, fusion, schedule, snn_latency_us,
-                        fusion_latency_us, start_us, intrinsics)
+                        fusion_latency_us, start_us, intrinsics, tracker)
     for k in range(ends.size):
         tl.step(int(ends[k]), bool(found[k]), (float(pos[k, 0]), float(pos[k, 1])),
                 None if omega is None else omega[k])

@@ -56,7 +56,11 @@ SOURCE_SNN = 1
 """Fused output source code: the SNN position."""
 SOURCE_ANCHOR = 2
 """Fused output source code: the anchor (the CNN detection, possibly moved along)."""
-SOURCE_NAMES = ("none", "snn", "anchor")
+SOURCE_TRACK = 3
+"""Fused output source code: the target tracker's estimate (CNN results only this step)."""
+SOURCE_TRACK_EVENT = 4
+"""Fused output source code: the target tracker's estimate with this epoch's event readout."""
+SOURCE_NAMES = ("none", "snn", "anchor", "track", "track+events")
 
 
 @dataclass(frozen=True)
@@ -399,6 +403,7 @@ class FusionTracker:
         return out
 
 
-__all__ = ["SOURCE_ANCHOR", "SOURCE_NAMES", "SOURCE_NONE", "SOURCE_SNN", "CnnResult",
+__all__ = ["SOURCE_ANCHOR", "SOURCE_NAMES", "SOURCE_NONE", "SOURCE_SNN", "SOURCE_TRACK",
+           "SOURCE_TRACK_EVENT", "CnnResult",
            "FusedOutput", "FusionConfig", "FusionState", "FusionTracker", "apply_cnn_result",
            "fusion_step", "snn_trusted", "within"]

@@ -11,7 +11,8 @@
    latest frame with the given latency, one inference at a time; with ``follow_rotation`` the
    gyro's reading, the rate held over the epoch just ended, moves the fusion's positions);
 3. steers on the latest output *available* at the tick of the stream its ``mode`` names
-   (``"fused"``, ``"cnn"``, ``"snn"``): turn (yaw, pitch) to centre the target, approach with a
+   (:data:`CHASE_MODES`: the target tracker with or without events, Algorithm 2, CNN-only,
+   SNN-only): turn (yaw, pitch) to centre the target, approach with a
    speed that falls as the target's apparent size (the last CNN box area) grows; keep going
    towards the last estimate for ``hold_s``; then rotate in place to search (the paper's
    Case 1).
@@ -33,14 +34,36 @@ from typing import Any, Literal
 import numpy as np
 
 from spikefuse.events.recording import Recording
+from spikefuse.fusion.kalman import TrackerConfig
+from spikefuse.fusion.readout import ReadoutConfig
 from spikefuse.fusion.timeline import CnnSchedule, Detection, FusionTimeline
 from spikefuse.fusion.tracker import FusionConfig
 from spikefuse.metrics import StreamReport, fused_latency_us, report_stream
 from spikefuse.sim.predator import Observation, VelocityCommand
 from spikefuse.snn.config import FilterConfig
+from spikefuse.snn.defaults import snn_found
 from spikefuse.snn.streaming import StreamingFilter
 
-CHASE_MODES = ("fused", "cnn", "snn")
+CHASE_MODES = ("fused", "cnn-track", "falanga", "alg2", "cnn", "snn")
+"""The steering modes: ``fused`` (the target tracker with the local event readout),
+``cnn-track`` (the tracker on CNN results alone: the strong baseline), ``falanga`` (the tracker
+with Falanga et al.'s event readout in the same gate), ``alg2`` (Algorithm 2), ``cnn`` (the
+paper's CNN-only: the last detection held), ``snn`` (the global SNN output alone)."""
+
+TRACKER_MODES = ("fused", "cnn-track", "falanga")
+
+MANEUVER_WINDOW_S = 0.3
+"""The time after each prey manoeuvre that ``maneuver_median_error_px`` covers, s."""
+
+CLOSE_DISTANCE_M = 3.0
+"""The close phase (the paper's case 3): the predator within this distance of the prey, m."""
+"""The modes that steer on the target tracker (:mod:`spikefuse.fusion.kalman`)."""
+
+
+def steering_stream(mode: str) -> str:
+    """The timeline stream a mode steers on: ``"cnn"``, ``"snn"`` or ``"fused"`` (the
+    tracker's or Algorithm 2's fused stream)."""
+    return mode if mode in ("cnn", "snn") else "fused"
 
 
 @dataclass(frozen=True)
@@ -48,7 +71,7 @@ class ChaseConfig:
     """Settings of the chase controller.
 
     Args:
-        mode: which stream steers: ``"fused"``, ``"cnn"`` (CNN-only) or ``"snn"`` (SNN-only).
+        mode: which stream steers (:data:`CHASE_MODES`).
         yaw_gain_rad_s: yaw rate per unit horizontal offset (offset −1…1 from the image centre
             to its edge), rad/s.
         pitch_gain_rad_s: pitch rate per unit vertical offset, rad/s.
@@ -63,14 +86,24 @@ class ChaseConfig:
         cnn_latency_ms: CNN latency per inference (ms, simulated time).
         snn_latency_ms: SNN processing latency per epoch (ms); ``None``: measured on this
             host before the run (:func:`measure_filter_latency_ms`).
-        schedule: the CNN schedule (``None``: ``max_rate`` for ``mode="cnn"``, else the
-            adaptive schedule with the on-demand trigger).
+        schedule: the CNN schedule (``None``: ``max_rate`` for CNN-only and the tracker modes,
+            the adaptive schedule with the on-demand trigger for ``alg2`` and ``snn``).
         fusion: Algorithm 2's settings; default 40 px radii (below the 50 px accuracy radius:
             the simulated SNN is less accurate than that, see
             :class:`~spikefuse.fusion.FusionConfig`) and the SNN-trust check on (the SNN
             steers only while at least 2 of the last 4 CNN detections agreed with it: the
             dense-forest SNN is rarely right, and without the check its outputs lost the prey;
             README).
+        tracker: the target tracker's settings (the tracker modes).
+        readout: the local event readout's settings (``fused``; ``falanga`` uses them with
+            ``kind="falanga"``).
+        readout_applies: the readouts update the tracker; ``False``: they are only recorded
+            (the timeline's ``readout_log``), to estimate their noise from data
+            (``eval/tracker_noise.py``).
+        snn_found_rule: the global SNN output claims the target only by
+            :func:`~spikefuse.snn.defaults.snn_found` (enough layer-3 spikes, concentrated in
+            one window on both axes), which rejects noise and cancelled background; ``False``:
+            the filter's own ``found`` (any layer-3 spike).
         follow_rotation: the fusion moves the CNN's positions (and its held anchor) with the
             predator's rotation since the frame was captured, from the gyro
             (:class:`~spikefuse.fusion.FusionTimeline`'s ``intrinsics``); the CNN-only stream
@@ -94,6 +127,10 @@ class ChaseConfig:
     fusion: FusionConfig = field(
         default_factory=lambda: FusionConfig(snn_radius_px=40.0, anchor_radius_px=40.0,
                                              trust_window=4, trust_min_agreements=2))
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    readout: ReadoutConfig = field(default_factory=ReadoutConfig)
+    readout_applies: bool = True
+    snn_found_rule: bool = True
     follow_rotation: bool = True
     seed: int = 0
 
@@ -113,14 +150,22 @@ class ChaseConfig:
                              f"{self.target_area_fraction!r}")
         if not 0 <= self.unknown_size_speed_fraction <= 1:
             raise ValueError("unknown_size_speed_fraction must be in [0, 1]")
-        if self.mode == "cnn" and self.cnn_latency_ms <= 0:
-            raise ValueError("a CNN-only chase needs cnn_latency_ms > 0")
+        if self.mode in ("cnn", *TRACKER_MODES) and self.cnn_latency_ms <= 0:
+            raise ValueError(f"a {self.mode} chase needs cnn_latency_ms > 0")
+
+    def resolved_readout(self) -> ReadoutConfig | None:
+        """The event readout in use: ``fused``'s, ``falanga``'s, or ``None``."""
+        if self.mode == "fused":
+            return self.readout
+        if self.mode == "falanga":
+            return dataclasses.replace(self.readout, kind="falanga")
+        return None
 
     def resolved_schedule(self) -> CnnSchedule:
         """The schedule in use (see ``schedule``)."""
         if self.schedule is not None:
             return self.schedule
-        if self.mode == "cnn":
+        if self.mode == "cnn" or self.mode in TRACKER_MODES:
             return CnnSchedule(mode="max_rate", trigger_on_suspicion=False)
         return CnnSchedule(mode="adaptive", trigger_on_suspicion=True)
 
@@ -235,7 +280,10 @@ class ChaseController:
             self.frames, frame_detect, int(round(config.cnn_latency_ms * 1000)),
             config.fusion, config.resolved_schedule(),
             snn_latency_us=int(round(self.snn_latency_ms * 1000)),
-            intrinsics=intrinsics if config.follow_rotation else None)
+            intrinsics=intrinsics if config.follow_rotation or config.mode in TRACKER_MODES
+            else None,
+            tracker=config.tracker if config.mode in TRACKER_MODES else None,
+            readout=config.resolved_readout(), apply_readout=config.readout_applies)
         self.rng = np.random.default_rng(config.seed)
         self.last_tick_us: int | None = None
         self.commands: list[tuple[int, VelocityCommand, bool]] = []  # (t, command, searching)
@@ -258,7 +306,7 @@ class ChaseController:
 
     def _estimate(self, t_us: int) -> tuple[tuple[float, float], int] | None:
         """The latest claimed position available at ``t_us`` and its time, or ``None``."""
-        stream = self.timeline.streams[self.config.mode]
+        stream = self.timeline.streams[steering_stream(self.config.mode)]
         hold_us = self.config.hold_s * 1e6
         i = stream.latest_at(t_us)
         while i >= 0 and t_us - stream.t_us[i] <= hold_us:
@@ -285,11 +333,12 @@ class ChaseController:
             v_h, v_v = self._self_velocity(gyro)
             depth = None if obs.depth is None else np.asarray(obs.depth, dtype=np.float64)
             out = self.filter.end_epoch(v_h, v_v, depth)
+            found = snn_found(out) if self.config.snn_found_rule else bool(out.found)
             # the state at a tick carries the rates held since the previous tick (the sim
             # applies this tick's command afterwards): the reading now is the epoch's rate
-            self.timeline.step(t_us, bool(out.found),
+            self.timeline.step(t_us, bool(found),
                                (float(out.position[0]), float(out.position[1])),
-                               omega_cam_rad_s=gyro)
+                               omega_cam_rad_s=gyro, events=obs.events)
         self.last_tick_us = t_us
         self.predator_path.append((t_us, np.array(obs.predator.position, dtype=float),
                                    float(obs.predator.yaw_rad), float(obs.predator.pitch_rad)))
@@ -334,6 +383,12 @@ class ChaseResult:
         predator_xy: predator positions (m, world, top view) per tick, ``(N, 2)``.
         prey_xy: prey positions at the same ticks, ``(N, 2)``.
         cnn_runs: CNN inferences run.
+        steer_error_px: per ground-truth sample, the distance of the controller's estimate
+            (the latest claimed position of the steering stream available then, within
+            ``hold_s``) from the prey's centre, px: NaN while the prey is not in view, ``inf``
+            without an estimate, ``(N,)``.
+        maneuver_window: per ground-truth sample, within 0.3 s after a prey manoeuvre
+            (:meth:`~spikefuse.sim.trajectories.PreyTrajectory.maneuver_times_s`), ``(N,)``.
         fused_latency_ms: the paper's fused latency: the total latency of every SNN epoch and
             CNN run over the number of their outputs, ms.
         seconds: simulated duration.
@@ -352,6 +407,8 @@ class ChaseResult:
     cnn_runs: int
     fused_latency_ms: float
     seconds: float
+    steer_error_px: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    maneuver_window: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
 
     @property
     def in_fov_fraction(self) -> float:
@@ -432,6 +489,17 @@ def score_chase(controller: ChaseController, recording: Recording, sim_config: A
     in_fov = np.array([ground_truth_box(traj.state(t * 1e-6), Pose.from_euler(pos, yaw, pitch),
                                         intr, shape)[2]
                        for t, pos, yaw, pitch in controller.predator_path], dtype=bool)
+    t_truth = np.asarray(truth.t_us, dtype=np.int64)
+    steer = np.full(t_truth.size, np.nan)
+    centres = np.asarray(truth.center, dtype=np.float64).reshape(-1, 2)
+    for i in np.flatnonzero(visible):
+        est = controller._estimate(int(t_truth[i]))
+        steer[i] = np.inf if est is None else float(np.hypot(est[0][0] - centres[i, 0],
+                                                              est[0][1] - centres[i, 1]))
+    manoeuvres = traj.maneuver_times_s(sim_config.seconds)
+    window = np.zeros(t_truth.size, dtype=bool)
+    for m in manoeuvres:
+        window |= (t_truth * 1e-6 >= m) & (t_truth * 1e-6 <= m + MANEUVER_WINDOW_S)
     n_epochs = len(tl.streams["snn"])
     total = n_epochs * tl.snn_latency_us + len(tl.cnn_runs) * tl.cnn_latency_us
     mode = controller.config.mode
@@ -441,7 +509,8 @@ def score_chase(controller: ChaseController, recording: Recording, sim_config: A
         else float("nan"), in_fov=in_fov, escapes=escapes, escaped_at_end=at_end,
         distance_t_s=np.asarray(truth.t_us) * 1e-6, distance_m=dist, predator_xy=pred_xy,
         prey_xy=prey_xy, cnn_runs=len(tl.cnn_runs),
-        fused_latency_ms=fused_latency_us(total, n_out) / 1000.0, seconds=sim_config.seconds)
+        fused_latency_ms=fused_latency_us(total, n_out) / 1000.0, seconds=sim_config.seconds,
+        steer_error_px=steer, maneuver_window=window)
 
 
 def run_chase(sim_config: Any, chase: ChaseConfig, detect: Callable[[Any], Detection],

@@ -197,7 +197,7 @@ class ChaseJob:
         world: the forest (:func:`~spikefuse.sim.world.load_world` name).
         trajectory: the prey's trajectory (:data:`PROTOCOL_TRAJECTORIES`).
         seed: the world's and trajectory's seed (the same prey path in both modes).
-        mode: the steering stream, ``"cnn"``, ``"fused"`` or ``"snn"``.
+        mode: the steering mode (:data:`~spikefuse.sim.chase.CHASE_MODES`).
         latency_ms: the CNN's latency per inference, ms (simulated time).
         seconds: chase length, s.
         size: camera ``(W, H)``, px.
@@ -211,6 +211,9 @@ class ChaseJob:
         miss_resets_suspicion: a CNN miss zeroes the suspicion.
         fusion: :class:`~spikefuse.fusion.FusionConfig` overrides (:func:`chase_fusion`).
         follow_rotation: :attr:`~spikefuse.sim.chase.ChaseConfig.follow_rotation`.
+        tracker: :class:`~spikefuse.fusion.kalman.TrackerConfig` overrides (the tracker modes).
+        readout: :class:`~spikefuse.fusion.readout.ReadoutConfig` overrides (``fused``,
+            ``falanga``).
         video_path: write the chase's annotated frames to this mp4 (``None``: no video).
     """
 
@@ -231,6 +234,8 @@ class ChaseJob:
     miss_resets_suspicion: bool = False
     fusion: Mapping[str, Any] = field(default_factory=dict)
     follow_rotation: bool = True
+    tracker: Mapping[str, Any] = field(default_factory=dict)
+    readout: Mapping[str, Any] = field(default_factory=dict)
     video_path: str | None = None
 
     @property
@@ -253,18 +258,20 @@ def chase_setup(job: ChaseJob) -> tuple[Any, Any, Any]:
     from spikefuse.sim.chase import ChaseConfig
     from spikefuse.sim.simulate import SimConfig
     from spikefuse.sim.trajectories import TrajectoryConfig
-    from spikefuse.snn.config import FilterConfig
+    from spikefuse.snn.defaults import chase_filter_config
 
     sim = SimConfig(world=job.world, seconds=job.seconds, width=job.size[0],
                     height=job.size[1], seed=job.seed,
                     trajectory=TrajectoryConfig(kind=job.trajectory,
                                                 speed_m_s=job.prey_speed_m_s,
                                                 start_distance_m=job.prey_distance_m))
-    fcfg = FilterConfig(width=sim.width, height=sim.height, epoch_us=sim.epoch_us,
-                        hist_bin=job.hist_bin)
+    fcfg = chase_filter_config(sim.width, sim.height, sim.epoch_us, job.hist_bin)
+    base = ChaseConfig()
     chase = ChaseConfig(mode=job.mode, cnn_latency_ms=job.latency_ms, seed=job.seed,
                         fusion=chase_fusion(job.fusion, job.miss_resets_suspicion),
-                        follow_rotation=job.follow_rotation)
+                        follow_rotation=job.follow_rotation,
+                        tracker=dataclasses.replace(base.tracker, **job.tracker),
+                        readout=dataclasses.replace(base.readout, **job.readout))
     return sim, fcfg, chase
 
 
@@ -335,9 +342,25 @@ def run_chase_jobs(jobs: Sequence[ChaseJob], processes: int = 1
 
 
 SUMMARY_COLUMNS = ("world", "mode", "runs", "in_view", "in_fov", "runs_in_view_90", "escapes",
-                   "accuracy", "tracking_accuracy", "throughput_hz", "median_latency_ms",
+                   "accuracy", "tracking_accuracy", "tracking_accuracy_20px",
+                   "tracking_error_px", "tracking_error_p90_px", "maneuver_median_error_px",
+                   "close_median_error_px", "throughput_hz", "median_latency_ms",
                    "fused_latency_ms", "min_distance_m")
 """Columns of :func:`summarize_chases`."""
+
+
+SUMMARY_MODE_ORDER = ("cnn", "cnn-track", "alg2", "falanga", "fused", "snn")
+"""The order of the modes in the protocol's table (baselines first)."""
+
+PROTOCOL_MODES = ("cnn", "cnn-track", "alg2", "fused")
+"""The modes ``eval/chase.py`` and the demo fly by default: the paper's CNN-only, the strong
+baseline (CNN + tracker), Algorithm 2, and the tracker with events."""
+
+
+PAIRED_MODES = (("cnn-track", "fused"), ("cnn", "cnn-track"), ("cnn", "fused"),
+                ("cnn-track", "falanga"), ("cnn", "alg2"))
+"""The run-by-run comparisons of a protocol's summary, ``(baseline, compared)``: the events
+against the strong baseline first."""
 
 
 def summarize_chases(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
@@ -351,19 +374,20 @@ def summarize_chases(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
         One dict per (world, mode) with :data:`SUMMARY_COLUMNS`: ``in_view`` and ``in_fov``
         are means over the runs (``in_fov`` NaN when a row lacks it: written before the
         column), ``runs_in_view_90`` and ``escapes`` counts, the others medians over runs
-        (NaNs left out).
+        (NaNs left out, ``inf`` kept: a run without an estimate for long).
     """
     rows = list(rows)
     out = []
     for world in sorted({str(r["world"]) for r in rows}):
-        for mode in ("cnn", "fused", "snn"):
+        for mode in SUMMARY_MODE_ORDER:
             sel = [r for r in rows if str(r["world"]) == world and r["mode"] == mode]
             if not sel:
                 continue
 
             def med(col: str, sel=sel) -> float:
-                v = np.array([float(r[col]) for r in sel], dtype=float)
-                v = v[np.isfinite(v)]
+                v = np.array([float(r[col]) if r.get(col) not in (None, "") else np.nan
+                              for r in sel], dtype=float)
+                v = v[~np.isnan(v)]
                 return float(np.median(v)) if v.size else float("nan")
 
             fov = [float(r["in_fov"]) for r in sel if r.get("in_fov") not in (None, "")]
@@ -378,6 +402,7 @@ def summarize_chases(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
 
 __all__ = ["CHASE_SCORE_THRESHOLD", "PRE_RECORD_SCORE_THRESHOLD", "PROTOCOL_CNN_LATENCY_MS",
            "PROTOCOL_SECONDS", "PROTOCOL_SEEDS", "PROTOCOL_TRAJECTORIES", "PROTOCOL_WORLDS",
-           "SUMMARY_COLUMNS", "ChaseJob", "chase_cnn_latency_ms", "chase_fusion", "chase_setup",
+           "PAIRED_MODES", "PROTOCOL_MODES", "SUMMARY_COLUMNS", "SUMMARY_MODE_ORDER", "ChaseJob",
+           "chase_cnn_latency_ms", "chase_fusion", "chase_setup",
            "check_chase_settings", "measure_chase_cnn_latency_ms", "row_key", "run_chase_job",
            "run_chase_jobs", "summarize_chases"]

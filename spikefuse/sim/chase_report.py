@@ -14,12 +14,14 @@ from typing import Any
 
 import numpy as np
 
-from spikefuse.sim.chase import ChaseResult
+from spikefuse.sim.chase import ChaseResult, steering_stream
 
 ROW_COLUMNS = ("world", "trajectory", "seed", "mode", "seconds", "in_view", "in_fov",
                "escapes", "escaped_at_end", "final_distance_m", "min_distance_m", "accuracy",
                "tracking_accuracy", "throughput_hz", "median_latency_ms", "fused_latency_ms",
-               "snn_accuracy", "cnn_accuracy", "fused_accuracy", "cnn_recall", "cnn_runs")
+               "snn_accuracy", "cnn_accuracy", "fused_accuracy", "cnn_recall", "cnn_runs",
+               "tracking_error_px", "tracking_error_p90_px", "maneuver_median_error_px",
+               "close_median_error_px", "tracking_accuracy_50px", "tracking_accuracy_20px")
 """Columns of :func:`chase_row`."""
 
 
@@ -35,7 +37,7 @@ def chase_row(result: ChaseResult, **labels: Any) -> dict[str, Any]:
         result: the chase.
         **labels: ``world``, ``trajectory``, ``seed`` (or anything else) to include.
     """
-    steer = result.reports[result.mode].row()
+    steer = result.reports[steering_stream(result.mode)].row()
     dist = result.distance_m[np.isfinite(result.distance_m)]
     row = {k: labels.get(k, "") for k in ("world", "trajectory", "seed")}
     row.update({
@@ -53,9 +55,38 @@ def chase_row(result: ChaseResult, **labels: Any) -> dict[str, Any]:
         "cnn_recall": result.reports["cnn"].score.recall,
         "cnn_runs": result.cnn_runs,
     })
+    row.update(steer_error_columns(result))
     for k, v in labels.items():
         row.setdefault(k, v)
     return row
+
+
+def steer_error_columns(result: ChaseResult) -> dict[str, float]:
+    """The steering estimate's error over the samples with the prey in view
+    (:attr:`~spikefuse.sim.chase.ChaseResult.steer_error_px`): median and 90th percentile
+    (``inf`` where more than half / a tenth of them had no estimate), the median over the
+    manoeuvre windows and over the close phase (within
+    :data:`~spikefuse.sim.chase.CLOSE_DISTANCE_M`; NaN when there is none), and the share
+    within 50 and 20 px."""
+    from spikefuse.sim.chase import CLOSE_DISTANCE_M
+
+    err = np.asarray(result.steer_error_px, dtype=np.float64)
+    seen = ~np.isnan(err)
+    nan = float("nan")
+    if not seen.any():
+        return {"tracking_error_px": nan, "tracking_error_p90_px": nan,
+                "maneuver_median_error_px": nan, "close_median_error_px": nan,
+                "tracking_accuracy_50px": nan, "tracking_accuracy_20px": nan}
+    e = err[seen]
+    man = err[seen & np.asarray(result.maneuver_window, dtype=bool)]
+    dist = np.asarray(result.distance_m, dtype=np.float64)
+    close = err[seen & (dist <= CLOSE_DISTANCE_M)] if dist.shape == err.shape else e[:0]
+    return {"tracking_error_px": float(np.median(e)),
+            "tracking_error_p90_px": float(np.percentile(e, 90, method="lower")),
+            "maneuver_median_error_px": float(np.median(man)) if man.size else nan,
+            "close_median_error_px": float(np.median(close)) if close.size else nan,
+            "tracking_accuracy_50px": float(np.mean(e <= 50.0)),
+            "tracking_accuracy_20px": float(np.mean(e <= 20.0))}
 
 
 def format_rows(rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> str:
@@ -225,22 +256,21 @@ def plot_chase_cell(traces: dict[str, ChaseTrace | ChaseResult], path: str | Pat
 
 
 def protocol_points(traces: Sequence[ChaseTrace]) -> dict[str, list[tuple[float, float]]]:
-    """Fig. 7's points over a set of chases: the SNN's of every chase (it runs in both modes),
-    the CNN's of the CNN-only chases, the fused stream's of the fused chases (non-finite
-    points left out).
+    """Fig. 7's points over a set of chases: the SNN's of every chase (it runs in every mode),
+    and per steering mode its steering stream's (non-finite points left out).
 
     Args:
         traces: the chases.
 
     Returns:
-        ``{"snn": [...], "cnn": [...], "fused": [...]}`` of ``(latency_ms, accuracy)``, ready
-        for :func:`plot_accuracy_latency`.
+        ``{"snn": [...], "cnn": [...], "fused": [...], ...}`` of ``(latency_ms, accuracy)``
+        per mode flown, ready for :func:`plot_accuracy_latency`.
     """
-    points: dict[str, list[tuple[float, float]]] = {"snn": [], "cnn": [], "fused": []}
+    points: dict[str, list[tuple[float, float]]] = {"snn": []}
     for t in traces:
         points["snn"].append(t.points["snn"])
-        if t.mode in ("cnn", "fused"):
-            points[t.mode].append(t.points[t.mode])
+        if t.mode != "snn":
+            points.setdefault(t.mode, []).append(t.points[steering_stream(t.mode)])
     return {k: [p for p in v if all(map(math.isfinite, p))] for k, v in points.items()}
 
 
@@ -250,7 +280,8 @@ def plot_accuracy_latency(points: dict[str, Sequence[tuple[float, float]]], path
     pairs (one per run); medians are drawn large. Returns ``path``."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.2, 4))
-    colours = {"snn": "tab:orange", "cnn": "tab:green", "fused": "tab:red"}
+    colours = {"snn": "tab:orange", "cnn": "tab:green", "fused": "tab:red",
+               "cnn-track": "tab:blue", "alg2": "tab:purple", "falanga": "tab:brown"}
     for name, pts in points.items():
         a = np.asarray(pts, dtype=float).reshape(-1, 2)
         ok = np.isfinite(a).all(axis=1)

@@ -33,6 +33,10 @@ Conventions:
   epoch is multiplied by ``1 + u`` with ``u`` drawn independently, either **uniform** in
   ``[−noise/100, +noise/100]`` (the default: the paper gives a ± bound) or **normal** with
   standard deviation ``noise/100``; results are clipped at 0 (speeds are magnitudes).
+- **Linear velocity** (m/s, camera axes): the camera's own velocity ``Rᵀ v`` as its flight
+  controller would know it (:func:`noisy_linear_velocity`): the same ``V·(1 ± noise/100)``
+  factors, one per component per sample, but signed (no clipping: a velocity has a
+  direction), plus a constant bias ``(x, y, z)`` m/s.
 """
 
 from __future__ import annotations
@@ -391,6 +395,61 @@ def noisy_self_velocity(
     return np.maximum(v * (1.0 + u), 0.0)
 
 
+def noisy_linear_velocity(
+    v_m_s: np.ndarray,
+    noise_percent: float,
+    rng: np.random.Generator,
+    distribution: str = "uniform",
+    bias_m_s=(0.0, 0.0, 0.0),
+) -> np.ndarray:
+    """The camera's linear velocity as its flight controller knows it: ``V·(1 + u) + b``.
+
+    The paper's ``V·(1 ± noise/100)`` model (as :func:`noisy_self_velocity`), applied to each
+    signed component of each sample, plus a constant bias ``b``; nothing is clipped.
+
+    Args:
+        v_m_s: true velocity of the camera in camera axes (m/s; x right, y down, z forward),
+            ``(N, 3)``.
+        noise_percent: noise level in % (≥ 0); 0 draws nothing from ``rng``.
+        rng: generator for the factors (one per component per row).
+        distribution: ``"uniform"`` — ``u ~ U[−n/100, n/100]`` — or ``"normal"`` —
+            ``u ~ N(0, (n/100)²)``.
+        bias_m_s: constant bias ``(b_x, b_y, b_z)`` added to every sample (m/s, camera axes).
+
+    Returns:
+        float64 ``(N, 3)`` m/s (a new array).
+
+    Raises:
+        ValueError: for velocities that are not ``(N, 3)``, a negative or non-finite noise
+            level, an unknown distribution or a bias that is not three finite numbers.
+    """
+    v = np.array(v_m_s, dtype=np.float64)
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise ValueError(f"v_m_s must be (N, 3) m/s; got shape {v.shape}")
+    if isinstance(noise_percent, bool) or not (
+            isinstance(noise_percent, int | float) and math.isfinite(noise_percent)
+            and noise_percent >= 0):
+        raise ValueError(f"noise_percent must be a finite number ≥ 0; got {noise_percent!r}")
+    if distribution not in NOISE_DISTRIBUTIONS:
+        raise ValueError(f"distribution must be one of {NOISE_DISTRIBUTIONS}; got "
+                         f"{distribution!r}")
+    try:
+        bias = np.asarray(bias_m_s, dtype=np.float64)
+    except (TypeError, ValueError):
+        bias = np.full(0, np.nan)
+    if bias.shape != (3,) or not np.all(np.isfinite(bias)):
+        raise ValueError(f"bias_m_s must be three finite numbers (x, y, z) m/s; got "
+                         f"{bias_m_s!r}")
+    if noise_percent > 0:
+        n = noise_percent / 100.0
+        if distribution == "uniform":
+            u = rng.uniform(-n, n, v.shape)
+        else:
+            u = rng.normal(0.0, n, v.shape)
+        v = v * (1.0 + u)
+    return v + bias
+
+
 __all__ = [
     "GRAVITY_M_S2",
     "NOISE_DISTRIBUTIONS",
@@ -400,6 +459,7 @@ __all__ = [
     "emulate_imu",
     "epoch_self_velocity",
     "imu_biases",
+    "noisy_linear_velocity",
     "noisy_self_velocity",
     "rotation_log",
     "sample_times_us",

@@ -26,6 +26,11 @@ format (DESIGN.md, "Data formats"):
   of the static scene over the epoch, from the predator's poses at the epoch's two ends and a
   reference depth (``self_velocity_z_ref_m``, or the median depth of the latest depth map),
   optionally with the paper's ``V·(1 ± noise/100)`` noise;
+- **linear velocity** — the predator's own velocity in camera axes (m/s, x right, y down,
+  z forward: :meth:`~spikefuse.sim.predator.PredatorState.velocity_camera`) on the gyro's
+  clock, as its flight controller would know it: optionally with the same ``V·(1 ± noise/100)``
+  noise (signed, per component and sample) and a constant bias
+  (:func:`~spikefuse.sim.imu_emulation.noisy_linear_velocity`);
 - **intrinsics** (pinhole, ``hfov_deg``) and **provenance** (every setting as JSON, the seed,
   the render count).
 
@@ -34,8 +39,8 @@ The predator is stepped every control tick (``control_hz``) by the programmed mo
 ticks its pose at any instant is computed exactly from the tick's state.
 
 Determinism: everything random (world layout, trajectory, DVS thresholds and noise, IMU noise,
-depth noise, velocity noise) derives from ``SimConfig.seed``; one config gives the same streams
-bit for bit. With ``out_path`` the recording is streamed into
+depth noise, velocity noise, linear-velocity noise) derives from ``SimConfig.seed``; one config
+gives the same streams bit for bit. With ``out_path`` the recording is streamed into
 :class:`~spikefuse.events.hdf5.Hdf5RecordingWriter` as it is made (events, frames and depth maps
 never accumulate in memory) and the file is re-opened lazily for the returned recording.
 """
@@ -64,6 +69,7 @@ from spikefuse.sim.imu_emulation import (
     ImuConfig,
     emulate_imu,
     epoch_self_velocity,
+    noisy_linear_velocity,
     noisy_self_velocity,
     sample_times_us,
     specific_force_camera,
@@ -87,6 +93,7 @@ GENERATOR = "spikefuse.sim.simulate"
 """The ``generator`` provenance entry of simulated recordings."""
 
 _SEED_WORLD, _SEED_DVS, _SEED_IMU, _SEED_DEPTH, _SEED_VELOCITY = 1, 2, 3, 4, 5
+_SEED_LINEAR_VELOCITY = 6
 
 
 # --------------------------------------------------------------------------------------------
@@ -171,6 +178,12 @@ class SimConfig:
             :func:`~spikefuse.sim.imu_emulation.noisy_self_velocity`).
         self_velocity_z_ref_m: reference depth of the self-velocity's translation term (m);
             ``None``: the median depth of the latest depth map (rotation only without depth).
+        linear_velocity_noise_percent: the paper's ``V·(1 ± n/100)`` noise on the recorded
+            linear velocity (%, each signed component of each sample); 0 records the truth.
+        linear_velocity_noise: ``"uniform"`` or ``"normal"`` (see
+            :func:`~spikefuse.sim.imu_emulation.noisy_linear_velocity`).
+        linear_velocity_bias_m_s: constant bias ``(x, y, z)`` added to the recorded linear
+            velocity (m/s, camera axes); default ``(0, 0, 0)``: none.
         seed: the one seed everything random derives from.
     """
 
@@ -204,6 +217,9 @@ class SimConfig:
     self_velocity_noise_percent: float = 0.0
     self_velocity_noise: str = "uniform"
     self_velocity_z_ref_m: float | None = None
+    linear_velocity_noise_percent: float = 0.0
+    linear_velocity_noise: str = "uniform"
+    linear_velocity_bias_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     seed: int = 0
 
     def __post_init__(self):
@@ -237,6 +253,22 @@ class SimConfig:
             raise ValueError("SimConfig.self_velocity_noise_percent must be a number ≥ 0")
         if self.self_velocity_z_ref_m is not None and not self.self_velocity_z_ref_m > 0:
             raise ValueError("SimConfig.self_velocity_z_ref_m must be > 0 m or None")
+        if self.linear_velocity_noise not in NOISE_DISTRIBUTIONS:
+            raise ValueError(f"SimConfig.linear_velocity_noise must be one of "
+                             f"{NOISE_DISTRIBUTIONS}; got {self.linear_velocity_noise!r}")
+        v = self.linear_velocity_noise_percent
+        if isinstance(v, bool) or not isinstance(v, int | float) or not (math.isfinite(v)
+                                                                         and v >= 0):
+            raise ValueError("SimConfig.linear_velocity_noise_percent must be a number ≥ 0")
+        try:
+            bias = () if isinstance(self.linear_velocity_bias_m_s, str) else tuple(
+                float(x) for x in self.linear_velocity_bias_m_s)
+        except (TypeError, ValueError):
+            bias = ()
+        if len(bias) != 3 or not all(math.isfinite(x) for x in bias):
+            raise ValueError(f"SimConfig.linear_velocity_bias_m_s must be 3 finite numbers "
+                             f"(m/s); got {self.linear_velocity_bias_m_s!r}")
+        object.__setattr__(self, "linear_velocity_bias_m_s", bias)
         pos = tuple(float(x) for x in self.predator_position)
         if len(pos) != 3 or not all(math.isfinite(x) for x in pos):
             raise ValueError("SimConfig.predator_position must be 3 finite numbers (m)")
@@ -820,7 +852,7 @@ def simulate(
     probe_times = np.array(sorted(probe_kinds), dtype=np.int64)
     probe_i = 0
     edge_rot, edge_pos, edge_zref = [], [], []
-    gyro_true, accel_true = [], []
+    gyro_true, accel_true, lin_true = [], [], []
     epoch_gt: list[tuple[int, Any]] = []
     z_ref_current = math.nan
 
@@ -828,6 +860,7 @@ def simulate(
     imu_cfg = dataclasses.replace(cfg.imu, seed=derived_seed(cfg.seed, _SEED_IMU))
     depth_rng = np.random.default_rng(derived_seed(cfg.seed, _SEED_DEPTH))
     vel_rng = np.random.default_rng(derived_seed(cfg.seed, _SEED_VELOCITY))
+    lin_rng = np.random.default_rng(derived_seed(cfg.seed, _SEED_LINEAR_VELOCITY))
     dvs = DvsEmulator(dvs_cfg, cfg.sensor_size) if cfg.events else None
 
     provenance = {
@@ -852,6 +885,13 @@ def simulate(
                          + (f" with {cfg.self_velocity_noise} noise "
                             f"{cfg.self_velocity_noise_percent}%"
                             if cfg.self_velocity_noise_percent > 0 else ""),
+        "linear_velocity": "predator's own velocity, camera frame (x right, y down, z forward), "
+                           "m/s, on the gyro clock"
+                           + (f" with {cfg.linear_velocity_noise} noise "
+                              f"{cfg.linear_velocity_noise_percent}%"
+                              if cfg.linear_velocity_noise_percent > 0 else "")
+                           + (f" plus bias {list(cfg.linear_velocity_bias_m_s)} m/s"
+                              if any(cfg.linear_velocity_bias_m_s) else ""),
         "epoch_us": str(cfg.epoch_us),
     }
 
@@ -958,6 +998,7 @@ def simulate(
                         timers["gt_s"] += time.perf_counter() - t0
                 elif kind == "gyro":
                     gyro_true.append(st.angular_velocity_camera())
+                    lin_true.append(st.velocity_camera())
                 else:
                     accel_true.append((st.rotation, st.acceleration.copy()))
             probe_i += 1
@@ -1118,6 +1159,11 @@ def simulate(
     v_rec = noisy_self_velocity(v_true, cfg.self_velocity_noise_percent, vel_rng,
                                 cfg.self_velocity_noise)
     self_velocity = SampleHoldSeries(edges[:-1], v_rec, name="self_velocity")
+    linear_velocity = SampleHoldSeries(
+        gyro_t, noisy_linear_velocity(np.array(lin_true).reshape(-1, 3),
+                                      cfg.linear_velocity_noise_percent, lin_rng,
+                                      cfg.linear_velocity_noise, cfg.linear_velocity_bias_m_s),
+        name="linear_velocity")
     ground_truth = _merge_ground_truth(epoch_gt, frame_gt)
     provenance["renders"] = str(n_renders)
     provenance["events"] = str(n_events)
@@ -1128,6 +1174,7 @@ def simulate(
         try:
             writer.set_imu(imu)
             writer.set_self_velocity(self_velocity)
+            writer.set_linear_velocity(linear_velocity)
             writer.set_ground_truth(ground_truth)
             writer.update_provenance({"renders": provenance["renders"],
                                       "events": provenance["events"]})
@@ -1153,6 +1200,7 @@ def simulate(
         sensor_size=cfg.sensor_size,
         imu=imu,
         self_velocity=self_velocity,
+        linear_velocity=linear_velocity,
         depth=(SampleHoldSeries(depth_t, np.stack(mem_depth), name="depth")
                if mem_depth else None),
         frames=(SampleHoldSeries(frame_t, np.stack(mem_frames), name="frames")

@@ -295,6 +295,29 @@ class PreyTrajectory:
         roll = float(np.clip(k * v_right, -0.35, 0.35))
         return PreyState(pos, self.yaw_rad, True, pitch, roll)
 
+    def maneuver_times_s(self, until_s: float) -> np.ndarray:
+        """The prey's manoeuvre instants in ``(0, until_s]``, s: where a piecewise kind
+        (zigzag, escape) changes its velocity (knots where the velocity before and after
+        differ), and the sinusoid's swerve reversals (``t = P/4 + k·P/2``, its largest lateral
+        acceleration); none for ``straight``."""
+        cfg = self.config
+        if cfg.kind == "straight":
+            return np.zeros(0)
+        if cfg.kind == "sinusoid":
+            k = np.arange(0, int(2 * until_s / cfg.period_s) + 2)
+            t = cfg.period_s / 4 + k * cfg.period_s / 2
+            return t[(t > 0) & (t <= until_s)]
+        kt, kp = self.knots_t, self.knots_p
+        out = []
+        for i in range(1, kt.size - 1):
+            if kt[i] > until_s:
+                break
+            v0 = (kp[i] - kp[i - 1]) / max(kt[i] - kt[i - 1], 1e-12)
+            v1 = (kp[i + 1] - kp[i]) / max(kt[i + 1] - kt[i], 1e-12)
+            if np.linalg.norm(v1 - v0) > 1e-6 and kt[i] > 0:
+                out.append(float(kt[i]))
+        return np.asarray(out)
+
     def bearing_deg(self, t_s) -> np.ndarray:
         """Horizontal bearing of the prey seen from the predator's **initial** pose, right of
         its initial optical axis (deg); scalar or ``(N,)``."""

@@ -5,6 +5,9 @@
 - :mod:`~spikefuse.snn.reference` — :func:`algorithm1`, the frame-based numpy reference;
 - :mod:`~spikefuse.snn.streaming` — :class:`StreamingFilter`, the fast event-driven runner;
 - :mod:`~spikefuse.snn.calibrate` — :func:`calibrate`, the inhibition tables from prey-free data;
+- :mod:`~spikefuse.snn.defaults` — the chase's settings from stated rules
+  (:func:`~spikefuse.snn.defaults.chase_filter_config`) and its ``found`` rule
+  (:func:`~spikefuse.snn.defaults.snn_found`);
 - :mod:`~spikefuse.snn.synthetic` — synthetic ego-motion scenes;
 - :mod:`~spikefuse.snn.viz` — pictures of the layers;
 - :mod:`~spikefuse.snn.module` — :class:`EgoMotionFilter`, the torch module (imported on first

@@ -26,7 +26,7 @@ def test_tiny_protocol_runs_and_resumes(tmp_path, chase_script, capsys):
     assert chase_script.main(args) == 0
     with (tmp_path / "results.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    assert sorted(r["mode"] for r in rows) == ["cnn", "fused"]
+    assert sorted(r["mode"] for r in rows) == ["alg2", "cnn", "cnn-track", "fused"]
     for r in rows:
         assert 0.0 <= float(r["in_view"]) <= 1.0
         assert int(r["cnn_runs"]) >= 1
@@ -52,16 +52,23 @@ def test_tiny_protocol_runs_and_resumes(tmp_path, chase_script, capsys):
     with pytest.raises(ValueError, match="no results.csv"):
         compare.main([str(tmp_path / "missing"), str(tmp_path)])
     assert chase_script.main(args) == 0
-    assert "0 chases to run (2 already" in capsys.readouterr().out
+    assert "0 chases to run (4 already" in capsys.readouterr().out
     with (tmp_path / "results.csv").open() as fh:
-        assert len(list(csv.DictReader(fh))) == 2
+        assert len(list(csv.DictReader(fh))) == 4
     # resuming into the folder with other settings would mix protocols: refused, nothing lost
     with pytest.raises(ValueError, match="hist_bin"):
         chase_script.main([*args, "--hist-bin", "4"])
     with pytest.raises(ValueError, match="miss_resets_suspicion"):
         chase_script.main([*args, "--miss-resets-suspicion"])
     with (tmp_path / "results.csv").open() as fh:
-        assert len(list(csv.DictReader(fh))) == 2
+        assert len(list(csv.DictReader(fh))) == 4
+    # a folder from before the tracker, whose "fused" rows are Algorithm 2's, is refused
+    settings_path = tmp_path / "settings.json"
+    old = json.loads(settings_path.read_text())
+    del old["mode_names"]
+    settings_path.write_text(json.dumps(old))
+    with pytest.raises(ValueError, match="mode_names"):
+        chase_script.main(args)
 
 
 def test_oracle_latency_cannot_be_measured(tmp_path, chase_script):
@@ -97,7 +104,7 @@ def test_the_protocol_latency_is_the_default_and_a_measured_folder_resumes(
 def test_miss_reset_is_recorded_and_old_folders_resume(tmp_path, chase_script, capsys):
     args = ["--out", str(tmp_path), "--worlds", "sparse-forest", "--trajectories", "straight",
             "--seeds", "0", "--seconds", "0.2", "--size", "96x72", "--oracle",
-            "--cnn-latency-ms", "30", "--modes", "fused"]
+            "--cnn-latency-ms", "30", "--modes", "alg2"]
     assert chase_script.main([*args, "--miss-resets-suspicion"]) == 0
     settings = json.loads((tmp_path / "settings.json").read_text())
     assert settings["miss_resets_suspicion"] is True
@@ -140,7 +147,7 @@ def test_parse_fusion_overrides(chase_script):
 def test_fusion_overrides_reach_the_chase_and_are_recorded(tmp_path, chase_script):
     args = ["--worlds", "sparse-forest", "--trajectories", "straight", "--seeds", "0",
             "--seconds", "0.3", "--size", "96x72", "--oracle", "--cnn-latency-ms", "30",
-            "--modes", "fused"]
+            "--modes", "alg2"]
     # with an anchor no SNN output is consistent and nothing replaces it; without one the
     # suspicion never passes its threshold: the fused stream stays silent
     silent = ["--fusion", "anchor_radius_px=0.001", "inconsistent_output=none",
@@ -164,7 +171,7 @@ def test_follow_rotation_is_recorded_and_old_folders_resume_without_it(tmp_path,
                                                                         capsys):
     args = ["--worlds", "sparse-forest", "--trajectories", "straight", "--seeds", "0",
             "--seconds", "0.2", "--size", "96x72", "--oracle", "--cnn-latency-ms", "30",
-            "--modes", "fused"]
+            "--modes", "alg2"]
     assert chase_script.main(["--out", str(tmp_path / "new"), *args]) == 0
     settings = json.loads((tmp_path / "new" / "settings.json").read_text())
     assert settings["follow_rotation"] is True
@@ -187,7 +194,7 @@ def test_fusion_settings_are_recorded_whole_and_old_folders_ran_without_the_trus
         tmp_path, chase_script, capsys):
     args = ["--worlds", "sparse-forest", "--trajectories", "straight", "--seeds", "0",
             "--seconds", "0.2", "--size", "96x72", "--oracle", "--cnn-latency-ms", "30",
-            "--modes", "fused"]
+            "--modes", "alg2"]
     assert chase_script.main(["--out", str(tmp_path / "new"), *args]) == 0
     settings = json.loads((tmp_path / "new" / "settings.json").read_text())
     assert settings["fusion"] == {}
@@ -303,7 +310,7 @@ def test_repeated_cells_run_once_and_bad_detector_settings_are_refused_first(
         tmp_path, chase_script, capsys):
     args = ["--out", str(tmp_path / "run"), "--worlds", "sparse-forest", "sparse-forest",
             "--trajectories", "straight", "--seeds", "0", "0", "--seconds", "0.2", "--size",
-            "96x72", "--oracle", "--cnn-latency-ms", "30", "--modes", "fused", "fused"]
+            "96x72", "--oracle", "--cnn-latency-ms", "30", "--modes", "alg2", "alg2"]
     assert chase_script.main(args) == 0
     assert "1 chases to run" in capsys.readouterr().out
     with (tmp_path / "run" / "results.csv").open() as fh:

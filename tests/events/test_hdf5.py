@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import json
 import os
@@ -100,7 +101,8 @@ def assert_same_recording(a: Recording, b: Recording):
     assert a.sensor_size == b.sensor_size
     np.testing.assert_array_equal(a.events.read_all(), b.events.read_all())
     assert a.events.read_all().dtype == b.events.read_all().dtype
-    for name in ("imu", "self_velocity", "depth", "frames", "ground_truth", "intrinsics"):
+    for name in ("imu", "self_velocity", "linear_velocity", "depth", "frames", "ground_truth",
+                 "intrinsics"):
         assert (getattr(a, name) is None) == (getattr(b, name) is None), name
     if a.imu is not None:
         np.testing.assert_array_equal(a.imu.t_us, b.imu.t_us)
@@ -109,7 +111,7 @@ def assert_same_recording(a: Recording, b: Recording):
             assert b.imu.accel is None
         else:
             np.testing.assert_array_equal(a.imu.accel, b.imu.accel)
-    for name in ("self_velocity", "depth", "frames"):
+    for name in ("self_velocity", "linear_velocity", "depth", "frames"):
         sa, sb = getattr(a, name), getattr(b, name)
         if sa is not None:
             np.testing.assert_array_equal(sa.t_us, sb.t_us)
@@ -254,6 +256,72 @@ def test_imu_without_accel(tmp_path, rng):
     with read_hdf5(write_hdf5(rec, tmp_path / "a.h5")) as back:
         assert back.imu.accel is None
         assert_same_recording(rec, back)
+
+
+def _with_linear_velocity(rec: Recording, rng) -> Recording:
+    t = np.arange(0, 50_000, 5000)
+    v = rng.normal(size=(t.size, 3)) * np.array([1.0, 0.5, 4.0])
+    return dataclasses.replace(rec, linear_velocity=SampleHoldSeries(t, v, "linear_velocity"))
+
+
+def test_linear_velocity_round_trip_and_layout(tmp_path, rng):
+    rec = _with_linear_velocity(full_recording(rng), rng)
+    assert rec.streams().index("linear_velocity") == rec.streams().index("self_velocity") + 1
+    path = write_hdf5(rec, tmp_path / "lv.h5")
+    with h5py.File(path, "r") as f:
+        assert f["linear_velocity/v"].shape == (10, 3)
+        assert f["linear_velocity/v"].dtype == np.float64
+        assert f["linear_velocity/t_us"].dtype == np.int64
+    with read_hdf5(path) as back:
+        lv = back.linear_velocity
+        assert lv.name == "linear_velocity" and lv.t_us.dtype == np.int64
+        np.testing.assert_array_equal(lv.t_us, rec.linear_velocity.t_us)
+        np.testing.assert_array_equal(lv.values, rec.linear_velocity.values)
+        assert_same_recording(rec, back)
+        assert back.streams() == rec.streams()
+        assert back.summary()["linear_velocity_samples"] == 10
+    # converting keeps it
+    out = convert_to_hdf5(path, tmp_path / "copy.h5")
+    with read_hdf5(out) as copy:
+        np.testing.assert_array_equal(copy.linear_velocity.values, rec.linear_velocity.values)
+
+
+def test_files_without_linear_velocity_read_as_none(tmp_path, rng):
+    path = write_hdf5(full_recording(rng), tmp_path / "old.h5")
+    with h5py.File(path, "r") as f:
+        assert "linear_velocity" not in f
+    with read_hdf5(path) as back:
+        assert back.linear_velocity is None and "linear_velocity" not in back.streams()
+        assert back.self_velocity is not None
+
+
+def test_malformed_linear_velocity_raises_value_error(tmp_path, rng):
+    rec = full_recording(rng)
+    two = SampleHoldSeries(np.arange(4), np.zeros((4, 2)), "linear_velocity")
+    with pytest.raises(ValueError, match=r"linear_velocity.*\(T_x, T_y, T_z\)"):
+        dataclasses.replace(rec, linear_velocity=two)
+    with pytest.raises(ValueError, match="SampleHoldSeries"):
+        dataclasses.replace(rec, linear_velocity=np.zeros((4, 3)))
+    with Hdf5RecordingWriter(tmp_path / "w.h5", (W, H)) as w:
+        with pytest.raises(ValueError, match=r"\(N, 3\) m/s"):
+            w.set_linear_velocity(two)
+        with pytest.raises(ValueError, match="SampleHoldSeries"):
+            w.set_linear_velocity(np.zeros((4, 3)))
+        w.set_linear_velocity(SampleHoldSeries(np.arange(4), np.zeros((4, 3))))
+        with pytest.raises(ValueError, match="already written"):
+            w.set_linear_velocity(SampleHoldSeries(np.arange(4), np.zeros((4, 3))))
+    path = write_hdf5(rec, tmp_path / "bad.h5")
+    with h5py.File(path, "r+") as f:
+        g = f.create_group("linear_velocity")
+        g["t_us"] = np.arange(4, dtype=np.int64)
+        g["v"] = np.zeros((4, 2))
+    with pytest.raises(ValueError, match=r"bad.h5: /linear_velocity: v must be \(N, 3\)"):
+        read_hdf5(path)
+    with h5py.File(path, "r+") as f:
+        del f["linear_velocity/v"]
+        f["linear_velocity/v"] = np.zeros((3, 3))
+    with pytest.raises(ValueError, match="/linear_velocity"):
+        read_hdf5(path)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -258,3 +258,47 @@ def test_snn_trusted_stream_records_the_trust_check():
     assert fused["snn_trusted"][:4].all() and not fused["snn_trusted"][4:].any()
     assert (fused["source"][2:] == SOURCE_ANCHOR).all()  # the SNN is never consistent
     assert np.allclose(fused["position"][4:], [100.0, 100.0])
+
+
+def test_the_tracker_replaces_algorithm_2_and_uses_results_only_once_available():
+    from spikefuse.events.recording import CameraIntrinsics
+    from spikefuse.fusion.kalman import TrackerConfig
+    from spikefuse.fusion.tracker import SOURCE_TRACK
+
+    intr = CameraIntrinsics(200.0, 200.0, 160.0, 120.0, 320, 240)
+    n, dt = 120, 3780
+    ends = np.arange(1, n + 1) * dt
+    frames = np.arange(0, n * dt, 33333)
+
+    def truth(t_us):
+        return 60.0 + 100.0 * t_us * 1e-6, 90.0
+
+    def detect(i):
+        x, y = truth(frames[i])
+        return Detection(True, (x - 5, y - 5, x + 5, y + 5), 0.9)
+
+    tl = run_timeline(ends, np.zeros(n, bool), np.zeros((n, 2)), frames, detect,
+                      cnn_latency_us=60_000, schedule=CnnSchedule(mode="max_rate"), start_us=0,
+                      omega_cam_rad_s=np.zeros((n, 3)), intrinsics=intr,
+                      tracker=TrackerConfig())
+    fused = tl.streams["fused"].arrays()
+    first = int(np.searchsorted(ends, 60_000))  # the first result exists at 60 ms
+    assert not fused["found"][:first].any() and fused["found"][first]
+    assert set(fused["source"][fused["found"]]) == {SOURCE_TRACK}
+    # once tracking, the fused output is where the target is now, not where it was
+    late = np.flatnonzero(fused["found"])[-1]
+    x_now = truth(fused["t_us"][late])[0]
+    assert abs(fused["position"][late, 0] - x_now) < 1.0
+    cnn = tl.streams["cnn"].arrays()
+    assert abs(cnn["position"][-1, 0] - x_now) > 5.0  # the CNN's last result is 60 ms old
+
+
+def test_tracker_and_readout_need_what_they_use():
+    from spikefuse.fusion.kalman import TrackerConfig
+    from spikefuse.fusion.readout import ReadoutConfig
+
+    frames = FrameTimes((0,))
+    with pytest.raises(ValueError, match="intrinsics"):
+        FusionTimeline(frames, lambda k: HIT, 1000, tracker=TrackerConfig())
+    with pytest.raises(ValueError, match="tracker too"):
+        FusionTimeline(frames, lambda k: HIT, 1000, readout=ReadoutConfig())

@@ -96,8 +96,10 @@ def test_workers_and_this_process_fly_the_same_chases(tmp_path):
     assert pooled.keys() == here.keys()
     for key, (row, trace) in here.items():
         other_row, other_trace = pooled[key]
-        assert {k: v for k, v in row.items() if k not in TIMED} == \
-            {k: v for k, v in other_row.items() if k not in TIMED}
+        assert {k: v for k, v in row.items() if k not in TIMED and v == v} == \
+            {k: v for k, v in other_row.items() if k not in TIMED and v == v}  # NaN left out
+        assert {k for k, v in row.items() if v != v} == {k for k, v in other_row.items()
+                                                          if v != v}
         np.testing.assert_array_equal(trace.predator_xy, other_trace.predator_xy)
         assert trace.mode == key[3]
         assert trace.in_view_fraction == row["in_view"]

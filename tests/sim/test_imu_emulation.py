@@ -12,6 +12,7 @@ from spikefuse.sim.imu_emulation import (
     angular_velocity_camera,
     emulate_imu,
     epoch_self_velocity,
+    noisy_linear_velocity,
     noisy_self_velocity,
     rotation_log,
     sample_times_us,
@@ -146,6 +147,49 @@ def test_self_velocity_noise_model(dist):
     np.testing.assert_array_equal(noisy_self_velocity(v, 0.0, rng, dist), v)
     with pytest.raises(ValueError):
         noisy_self_velocity(v, 10.0, rng, "laplace")
+
+
+@pytest.mark.parametrize("dist", ["uniform", "normal"])
+def test_linear_velocity_noise_model_keeps_signs_and_adds_the_bias(dist):
+    rng = np.random.default_rng(1)
+    v = np.tile([2.0, -3.0, 0.0], (20000, 1))
+    noisy = noisy_linear_velocity(v, 10.0, rng, dist)
+    rel = noisy[:, :2] / v[:, :2] - 1.0  # the factor 1 + u of each signed component
+    if dist == "uniform":
+        assert rel.min() >= -0.1 and rel.max() <= 0.1
+        assert rel.std() == pytest.approx(0.1 / math.sqrt(3), rel=0.03)
+    else:
+        assert rel.std() == pytest.approx(0.1, rel=0.03)
+    assert abs(rel.mean()) < 0.003
+    assert np.all(noisy[:, 1] < 0)  # signed: nothing clipped at 0
+    np.testing.assert_array_equal(noisy[:, 2], 0.0)  # multiplicative: zero stays zero
+    # no noise: the truth (a copy, and nothing drawn); the bias is added as it is
+    state = rng.bit_generator.state
+    same = noisy_linear_velocity(v, 0.0, rng, dist)
+    np.testing.assert_array_equal(same, v)
+    assert same is not v and rng.bit_generator.state == state
+    np.testing.assert_array_equal(noisy_linear_velocity(v, 0.0, rng, dist, (0.1, -0.2, 0.3)),
+                                  v + np.array([0.1, -0.2, 0.3]))
+    # the same seed gives the same readings
+    a = noisy_linear_velocity(v[:5], 10.0, np.random.default_rng(4), dist, (0.0, 0.0, 1.0))
+    b = noisy_linear_velocity(v[:5], 10.0, np.random.default_rng(4), dist, (0.0, 0.0, 1.0))
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(a[:, 2], 1.0)
+
+
+def test_linear_velocity_noise_rejects_bad_input():
+    rng = np.random.default_rng(0)
+    v = np.zeros((4, 3))
+    for args, match in (((np.zeros((4, 2)), 1.0), "v_m_s"), ((np.zeros(3), 1.0), "v_m_s"),
+                        ((v, -1.0), "noise_percent"), ((v, math.nan), "noise_percent"),
+                        ((v, True), "noise_percent")):
+        with pytest.raises(ValueError, match=match):
+            noisy_linear_velocity(*args, rng)
+    with pytest.raises(ValueError, match="distribution"):
+        noisy_linear_velocity(v, 1.0, rng, "laplace")
+    for bias in ((0.1, 0.2), (0.0, math.nan, 0.0), "abc", None):
+        with pytest.raises(ValueError, match="bias_m_s"):
+            noisy_linear_velocity(v, 1.0, rng, "uniform", bias)
 
 
 def test_simulated_imu_follows_the_commanded_rates():

@@ -8,6 +8,7 @@ import argparse
 import csv
 import dataclasses
 import json
+import math
 
 import h5py
 import numpy as np
@@ -15,7 +16,7 @@ import pytest
 
 from spikefuse.events.hdf5 import read_hdf5
 from spikefuse.events.labels import read_drone_index, read_drone_label_table
-from spikefuse.sim.predator import MotionProgram, VelocityCommand
+from spikefuse.sim.predator import MotionProgram, PredatorLimits, VelocityCommand
 from spikefuse.sim.simulate import (
     DepthConfig,
     SimConfig,
@@ -243,6 +244,94 @@ def test_closed_loop_controller_is_called_every_tick():
     assert rec.provenance["predator"] == "controller"
     gyro_y = rec.imu.gyro[:, 1]
     assert np.abs(np.abs(gyro_y) - 0.5).max() < 0.05  # ±0.5 rad/s (+ bias and noise)
+
+
+def _flying(**kw) -> SimConfig:
+    """A tiny frames-only run (no prey, events or depth) at a 10° camera pitch whose velocity
+    holds from the first instant (infinite acceleration)."""
+    base = dict(width=48, height=32, seconds=0.1, prey=False, events=False,
+                depth=DepthConfig(fps=0.0), predator_pitch_deg=10.0,
+                limits=PredatorLimits(max_accel_m_s2=math.inf), seed=7)
+    base.update(kw)
+    return SimConfig(**base)
+
+
+def _fly(t_s, obs):
+    return VelocityCommand(forward=2.0, lateral=1.0, vertical=-0.5, yaw_rate=0.4)
+
+
+def _fly_truth_m_s(pitch_rad: float) -> np.ndarray:
+    """``_fly``'s velocity in camera axes: lateral is camera x; the level forward and vertical
+    speeds split over camera y (down) and z (forward) by the pitch; the yaw turns both the
+    velocity and the camera, so it stays put in camera axes."""
+    c, s = math.cos(pitch_rad), math.sin(pitch_rad)
+    fwd, lat, up = 2.0, 1.0, -0.5
+    return np.array([lat, fwd * s - up * c, fwd * c + up * s])
+
+
+def test_linear_velocity_is_the_camera_frame_truth_with_noise_and_bias():
+    truth = _fly_truth_m_s(math.radians(10.0))
+    rec = simulate(_flying(), controller=_fly, progress=False)
+    lv = rec.linear_velocity
+    # the camera's own velocity, m/s in camera axes, on the gyro's 200 Hz clock
+    assert lv.name == "linear_velocity" and "linear_velocity" in rec.streams()
+    np.testing.assert_array_equal(lv.t_us, rec.imu.t_us)
+    assert len(lv) == 20 and lv.values.dtype == np.float64 and lv.values.shape == (20, 3)
+    # noise off → the truth
+    np.testing.assert_allclose(lv.values, np.tile(truth, (20, 1)), rtol=1e-9, atol=1e-12)
+    assert "m/s" in rec.provenance["linear_velocity"]
+    assert "noise" not in rec.provenance["linear_velocity"]
+    # the bias is added as it is
+    bias = (0.1, -0.2, 0.3)
+    biased = simulate(_flying(linear_velocity_bias_m_s=bias), controller=_fly, progress=False)
+    np.testing.assert_allclose(biased.linear_velocity.values, lv.values + np.array(bias),
+                               rtol=0, atol=1e-12)
+    assert "bias" in biased.provenance["linear_velocity"]
+    # 10 % uniform noise: each signed component scaled by a factor within [0.9, 1.1], from its
+    # own seed stream (nothing else of the recording changes)
+    noisy = simulate(_flying(linear_velocity_noise_percent=10.0), controller=_fly,
+                     progress=False)
+    factor = noisy.linear_velocity.values / lv.values
+    assert np.all((factor >= 0.9) & (factor <= 1.1))
+    assert np.unique(factor).size == factor.size and np.std(factor) > 0.03
+    np.testing.assert_array_equal(noisy.imu.gyro, rec.imu.gyro)
+    np.testing.assert_array_equal(noisy.self_velocity.values, rec.self_velocity.values)
+    assert "uniform noise 10.0%" in noisy.provenance["linear_velocity"]
+
+
+def test_linear_velocity_is_written_and_read_back(tmp_path):
+    cfg = _flying(linear_velocity_noise_percent=5.0, linear_velocity_noise="normal",
+                  linear_velocity_bias_m_s=(0.05, 0.0, -0.1))
+    mem = simulate(cfg, controller=_fly, progress=False)
+    with simulate(cfg, tmp_path / "lv.h5", controller=_fly, progress=False) as back:
+        a, b = mem.linear_velocity, back.linear_velocity
+        assert b.name == a.name == "linear_velocity"
+        np.testing.assert_array_equal(b.t_us, a.t_us)
+        assert b.t_us.dtype == np.int64 and np.asarray(b.values).dtype == np.float64
+        np.testing.assert_array_equal(np.asarray(b.values), a.values)
+        assert back.streams() == mem.streams()
+        assert back.provenance["linear_velocity"] == mem.provenance["linear_velocity"]
+    with h5py.File(tmp_path / "lv.h5", "r") as f:
+        assert f["linear_velocity/v"].shape == (20, 3)
+        assert f["linear_velocity/t_us"].dtype == np.int64
+
+
+def test_linear_velocity_settings_are_checked_and_round_trip():
+    cfg = sim_config_from_dict({"linear_velocity_bias_m_s": [0.1, 0, -0.2],
+                                "linear_velocity_noise_percent": 10,
+                                "linear_velocity_noise": "normal"})
+    assert cfg.linear_velocity_bias_m_s == (0.1, 0.0, -0.2)
+    assert sim_config_from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    assert SimConfig().linear_velocity_bias_m_s == (0.0, 0.0, 0.0)
+    assert SimConfig().linear_velocity_noise_percent == 0.0
+    for bad in ({"linear_velocity_noise_percent": -1.0},
+                {"linear_velocity_noise_percent": math.nan},
+                {"linear_velocity_noise": "laplace"},
+                {"linear_velocity_bias_m_s": (0.1, 0.2)},
+                {"linear_velocity_bias_m_s": (0.1, math.inf, 0.0)},
+                {"linear_velocity_bias_m_s": "123"}, {"linear_velocity_bias_m_s": None}):
+        with pytest.raises(ValueError, match="linear_velocity"):
+            SimConfig(**bad)
 
 
 def test_presets_compose_and_every_shipped_preset_runs():
