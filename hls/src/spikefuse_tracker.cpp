@@ -420,11 +420,12 @@ double position_std(const sf_gaussians_t *est) {
     return sqrt(py_max(ev, 0.0));
 }
 
-/* _gated_update: est updated in place when z lies inside the gate; returns whether. */
+/* _gated_update: est updated in place when z lies inside the gate of its source (is_event:
+ * an event measurement, else a CNN detection); returns whether. */
 bool gated_update(sf_gaussians_t *est, const sf_measurement_t *z,
-                  const sf_tracker_config_t *cfg) {
+                  const sf_tracker_config_t *cfg, bool is_event) {
     const double d2 = innovation_d2(est, z);
-    if (d2 > cfg->gate_chi2)
+    if (d2 > (is_event ? cfg->event_gate_chi2 : cfg->gate_chi2))
         return false;
     update(est, z, est);
     return true;
@@ -456,7 +457,7 @@ bool replay(sf_tracker_state_t *s, int32_t k0, bool has_start, const sf_gaussian
             } else {
                 predict(&est, (double)(z->t_us - t) * 1e-6, &e->ego, cam, cfg, &est);
                 if (first && i == new_pos) {
-                    if (!gated_update(&est, z, cfg))
+                    if (!gated_update(&est, z, cfg, false))
                         return false;
                 } else {
                     update(&est, z, &est);
@@ -468,7 +469,7 @@ bool replay(sf_tracker_state_t *s, int32_t k0, bool has_start, const sf_gaussian
         if (has) {
             predict(&est, (double)(e->t_us - t) * 1e-6, &e->ego, cam, cfg, &est);
             if (e->has_event)
-                used = gated_update(&est, &e->event, cfg);
+                used = gated_update(&est, &e->event, cfg, true);
         }
         t = e->t_us;
         if (first) {
@@ -543,7 +544,7 @@ Outcome apply_detection(sf_tracker_state_t *s, const sf_measurement_t *z,
             ok = true;
         } else {
             base = e0->est;
-            ok = gated_update(&base, z, cfg);
+            ok = gated_update(&base, z, cfg, false);
         }
         const bool restart = !ok && s->outside_gate + 1 >= cfg->reacquire_after;
         if (!ok && !restart) {
@@ -633,7 +634,7 @@ int tracker_step(sf_tracker_state_t *state, int64_t t_us, const sf_ego_t *ego,
     if (state->started && t_us <= entry(state, state->count - 1)->t_us)
         return TRACKER_ERR_TIME;
     for (int32_t i = 0; i < n_cnn; ++i)
-        if (cnn[i].found && cnn[i].frame_t_us > t_us)
+        if (cnn[i].frame_t_us > t_us)
             return TRACKER_ERR_FUTURE_FRAME;
     const int64_t t = t_us;
 
@@ -651,6 +652,10 @@ int tracker_step(sf_tracker_state_t *state, int64_t t_us, const sf_ego_t *ego,
         e->t_us = t;
         e->ego = *ego;
         e->n_cnn = 0;
+        /* events_when "cnn_missing": offered only after a CNN miss; else kept out of the
+         * history (and so of replays) */
+        if (config->events_cnn_missing && state->misses == 0)
+            event = nullptr;
         e->has_event = event != nullptr;
         if (event != nullptr) {
             e->event = *event;
@@ -661,7 +666,7 @@ int tracker_step(sf_tracker_state_t *state, int64_t t_us, const sf_ego_t *ego,
         if (prev->has_estimate) {
             predict(&prev->est, (double)(t - prev->t_us) * 1e-6, ego, camera, config, &e->est);
             if (event != nullptr)
-                e->event_used = gated_update(&e->est, &e->event, config) ? 1 : 0;
+                e->event_used = gated_update(&e->est, &e->event, config, true) ? 1 : 0;
         }
         state->count += 1;
     }

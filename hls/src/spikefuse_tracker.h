@@ -49,7 +49,9 @@ typedef struct {
     double cnn_noise_box_frac;
     double event_noise_floor_px;
     double event_noise_box_frac;
-    double gate_chi2;
+    double gate_chi2;       /* CNN detections */
+    double event_gate_chi2; /* event measurements */
+    int32_t events_cnn_missing; /* events_when: 0 "always", 1 "cnn_missing" */
     int32_t reacquire_after;
     int32_t max_misses;
     int64_t max_coast_us;

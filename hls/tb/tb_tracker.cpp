@@ -166,6 +166,8 @@ void run_tracker(Tokens &t, Report &rep) {
         cfg.event_noise_floor_px = t.real();
         cfg.event_noise_box_frac = t.real();
         cfg.gate_chi2 = t.real();
+        cfg.event_gate_chi2 = t.real();
+        cfg.events_cnn_missing = (int32_t)t.integer();
         cfg.reacquire_after = (int32_t)t.integer();
         cfg.max_misses = (int32_t)t.integer();
         cfg.max_coast_us = t.integer();
@@ -324,6 +326,8 @@ sf_tracker_config_t default_config() {
     c.event_noise_floor_px = 3.0;
     c.event_noise_box_frac = 0.25;
     c.gate_chi2 = 9.21;
+    c.event_gate_chi2 = 9.21;
+    c.events_cnn_missing = 0;
     c.reacquire_after = 2;
     c.max_misses = 4;
     c.max_coast_us = 1000000;
@@ -364,7 +368,8 @@ int self_test() {
     check(tracker_step(st.get(), 2000, &ego, &cam, &cfg, cnn, 1, nullptr, &out) ==
                   TRACKER_ERR_FUTURE_FRAME && same(),
           "a detection captured after the step is refused, the state kept");
-    cnn[0].found = 0; /* a miss may carry any time */
+    cnn[0].found = 0;
+    cnn[0].frame_t_us = 2000; /* a miss, captured at the step (a later one is refused too) */
     check(tracker_step(st.get(), 2000, &ego, &cam, &cfg, cnn, TRACKER_MAX_CNN + 1, nullptr,
                        &out) == TRACKER_ERR_TOO_MANY && same(),
           "more than TRACKER_MAX_CNN results are refused, the state kept");

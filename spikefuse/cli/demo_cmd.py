@@ -1,4 +1,4 @@
-"""``spikefuse demo``: the built-in closed-loop chase protocol, CNN-only against fused.
+"""``spikefuse demo``: the built-in closed-loop chase protocol, every steering mode side by side.
 
 1. Loads the shipped default detector (:func:`spikefuse.detect.infer.default_checkpoint`). Its
    latency is the protocol's, 118 ms given
@@ -7,17 +7,21 @@
    time, ~0.08 ms against a 3.78 ms epoch, is still measured); ``--cnn-latency-ms measured``
    times the detector on this host instead (one thread, as in the chases),
    ``--cnn-latency-ms L`` gives another.
-2. Flies the protocol's chases (``--seeds``, default 0 1 2: the whole protocol; ``--seeds 0`` is
-   a third of it): both forests × the four evasive trajectories, each twice from the same
-   start — once steering on the CNN alone (run at its maximum rate), once on the fusion (the
-   SNN every epoch, the CNN on the adaptive schedule with the on-demand trigger) — in
+2. Flies the protocol's chases (``--seeds``, default 0, the protocol's first seed; ``--seeds
+   0 1 2`` is the whole protocol): both forests × the four evasive trajectories, each from the
+   same start once per steering mode (``--modes``, default ``cnn``: the CNN alone, the last
+   detection held; ``cnn-track``: the CNN with the latency-aware target tracker, the strong
+   baseline; ``alg2``: Algorithm 2, the SNN every epoch and the CNN on the adaptive schedule
+   with the on-demand trigger; ``fused``: the tracker with the local event readout) — in
    ``--jobs`` processes. The simulator renders the frames and emulates the events and IMU as
    the predator moves. A single chase cannot show what the comparison is about (in most chases
    both modes keep the prey in view all the time), so the demo runs every cell rather than a
    chosen chase.
-3. Prints the protocol's table per forest (time with the prey in view and in the field of view,
-   escapes, accuracy and tracking accuracy of the steering stream, throughput, latency), fused
-   against CNN-only run by run, and the streams of the video's chase, and writes to the output
+3. Prints the protocol's table per forest and mode (time with the prey in view and in the field
+   of view, escapes, accuracy and tracking accuracy of the steering stream at 50 and 20 px, its
+   tracking error's median and 90th percentile, after the prey's manoeuvres and in the close
+   phase, throughput, latency), the modes against each other run by run, and the streams of the
+   video's chase, and writes to the output
    folder: ``results.csv`` (one row per chase), ``paths_<world>.png`` (like the paper's Fig. 6:
    top-view paths and distance against time, the video's trajectory), ``accuracy_latency.png``
    (like Fig. 7) and ``chase_fused.mp4`` (the fused chase of the last world and trajectory at
@@ -40,7 +44,7 @@ from pathlib import Path
 from spikefuse.cli.inputs import MEASURED, finite_float, latency_ms_or_measured
 from spikefuse.cli.outputs import check_output_folder
 
-HELP = "the built-in closed-loop chase protocol: CNN-only vs fused"
+HELP = "the built-in closed-loop chase protocol: CNN-only, CNN + tracker, Algorithm 2, fused"
 
 WORLDS = ("sparse-forest", "dense-forest")
 TRAJECTORIES = ("straight", "sinusoid", "zigzag", "escape")
@@ -52,6 +56,11 @@ CHOICES_MODES = ("fused", "cnn-track", "falanga", "alg2", "cnn", "snn")
 ``spikefuse.sim.chase_protocol``'s, spelled here so the parser does not import the simulator;
 a test checks they agree."""
 
+DEMO_SEEDS = (0,)
+"""The seeds the demo flies by default: the protocol's first (its four modes × both forests ×
+four trajectories, 32 chases); ``--seeds 0 1 2`` is the whole protocol, as ``eval/chase.py``
+runs it."""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
@@ -60,9 +69,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trajectories", "--trajectory", nargs="+", default=list(TRAJECTORIES),
                         choices=TRAJECTORIES,
                         help="prey trajectories (the protocol's four)")
-    parser.add_argument("--seeds", "--seed", type=int, nargs="+", default=list(SEEDS),
-                        help="the protocol seeds to run (0 1 2, the whole protocol; 0 alone "
-                        "takes a third of the time)")
+    parser.add_argument("--seeds", "--seed", type=int, nargs="+", default=list(DEMO_SEEDS),
+                        help="the protocol seeds to run (0, the protocol's first; 0 1 2 is "
+                        "the whole protocol, three times as long)")
     parser.add_argument("--modes", nargs="+", default=list(MODES), choices=CHOICES_MODES,
                         help="steering modes (the protocol's: " + " ".join(MODES) + ")")
     parser.add_argument("--seconds", type=finite_float, default=4.0, help="chase length (4.0 s)")

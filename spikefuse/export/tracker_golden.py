@@ -22,7 +22,8 @@ Format (``spikefuse-golden-tracker 1``), whitespace-separated tokens, floats as 
     camera fx fy cx cy
     config imm cv_accel_psd ca_jerk_psd mode_sojourn_s init_velocity_std_px_s
            init_accel_std_px_s2 cnn_noise_floor_px cnn_noise_box_frac event_noise_floor_px
-           event_noise_box_frac gate_chi2 reacquire_after max_misses max_coast_us
+           event_noise_box_frac gate_chi2 event_gate_chi2 events_cnn_missing
+           reacquire_after max_misses max_coast_us
            max_position_std_px history_us default_box_px            (one line)
     step t_us n_cnn has_event
     ego wx wy wz has_translation tx ty tz depth
@@ -287,13 +288,15 @@ def default_tracker_sequences(seed: int = 0) -> list[TrackerSequence]:
         The sequences.
     """
     cam1 = Camera(330.0, 310.0, 320.0, 240.0)
-    cfg1 = TrackerConfig(history_us=400_000)
+    cfg1 = TrackerConfig(history_us=400_000, events_when="always", event_gate_chi2=9.21)
     cam2 = Camera(420.0, 420.0, 173.0, 130.0)
     cfg2 = TrackerConfig(imm=False, cv_accel_psd=5.0e5, cnn_noise_floor_px=1.5,
                          cnn_noise_box_frac=0.06, event_noise_floor_px=2.5, gate_chi2=6.0,
+                         event_gate_chi2=4.0, events_when="always",
                          reacquire_after=3, max_misses=3, history_us=300_000,
                          default_box_px=24.0)
     cfg3 = TrackerConfig(max_position_std_px=10.0, max_coast_us=260_000, mode_sojourn_s=0.3,
+                         events_when="cnn_missing",
                          history_us=250_000)
     return [
         TrackerSequence(cam1, cfg1, 0, tuple(synthetic_tracker_steps(
@@ -314,7 +317,8 @@ def _config_line(c: TrackerConfig) -> str:
         "config", str(int(c.imm)), _hex(c.cv_accel_psd), _hex(c.ca_jerk_psd),
         _hex(c.mode_sojourn_s), _hex(c.init_velocity_std_px_s), _hex(c.init_accel_std_px_s2),
         _hex(c.cnn_noise_floor_px), _hex(c.cnn_noise_box_frac), _hex(c.event_noise_floor_px),
-        _hex(c.event_noise_box_frac), _hex(c.gate_chi2), str(int(c.reacquire_after)),
+        _hex(c.event_noise_box_frac), _hex(c.gate_chi2), _hex(c.event_gate_chi2),
+        str(int(c.events_when == "cnn_missing")), str(int(c.reacquire_after)),
         str(int(c.max_misses)), str(int(c.max_coast_us)), _hex(c.max_position_std_px),
         str(int(c.history_us)), _hex(c.default_box_px)])
 

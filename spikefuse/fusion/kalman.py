@@ -31,8 +31,16 @@ relative to a camera that does not turn.
   the history from there and so continues the old track.
 - **Noise.** Measurement noise is a standard deviation proportional to the last box's size
   (its geometric mean side), never below a floor: ``σ = max(floor, k·√(w·h))``, per source
-  (``cnn_noise_*``, ``event_noise_*``). The defaults are estimated from data by
-  ``eval/tracker_noise.py`` (``docs/results.md``).
+  (``cnn_noise_*``, ``event_noise_*``). The CNN's is estimated from data by
+  ``eval/tracker_noise.py`` (``docs/results.md``). The event readout's ``k`` is that script's
+  estimate times the readout's 4 epochs: each readout shares its events with the 3 before it,
+  so successive readouts' errors are not independent and one readout carries about a quarter
+  of what an independent one would.
+- **Where events are used.** By default (``events_when="cnn_missing"``, a gate of
+  ``event_gate_chi2`` = 4) event measurements are offered only while the CNN's latest run
+  found nothing: on the simulated chases a local readout is less accurate than the tracker's
+  prediction from CNN results alone, so the events carry the track only where the CNN cannot
+  (``docs/results.md``).
 
 :func:`tracker_step` is the pure step; :class:`TargetTracker` only holds the config and state.
 Every array in the state is float64; operations happen in a fixed order so the C++ port
@@ -52,6 +60,7 @@ import numpy as np
 from spikefuse.fusion.motion import Camera, as_camera, motion_field, rotational_flow_jacobian
 from spikefuse.fusion.tracker import CnnResult, is_real_number
 
+EVENTS_WHEN = ("always", "cnn_missing")
 STATE_DIM = 6
 N_MODELS = 2
 _H = np.zeros((2, STATE_DIM))
@@ -73,8 +82,12 @@ class TrackerConfig:
         cnn_noise_box_frac: the CNN noise's share of the box size √(w·h).
         event_noise_floor_px: the event readout's noise floor (σ), px.
         event_noise_box_frac: the event readout's noise share of the box size.
-        gate_chi2: the gate on the normalised innovation (2 degrees of freedom; 9.21 is the
-            99 % point).
+        gate_chi2: the gate on a CNN detection's normalised innovation (2 degrees of freedom;
+            9.21 is the 99 % point).
+        event_gate_chi2: the gate on an event measurement's normalised innovation.
+        events_when: when event measurements are offered to the tracker: ``"always"``, or
+            ``"cnn_missing"``: only while the CNN's latest run found nothing (the target hidden
+            or lost to the detector), so the events carry the track where the CNN cannot.
         reacquire_after: CNN detections outside the gate in a row that restart the track.
         max_misses: CNN runs in a row without a detection that end the track.
         max_coast_us: the longest time without an accepted CNN detection, µs.
@@ -97,8 +110,10 @@ class TrackerConfig:
     cnn_noise_floor_px: float = 1.0
     cnn_noise_box_frac: float = 0.084
     event_noise_floor_px: float = 1.0
-    event_noise_box_frac: float = 0.38
+    event_noise_box_frac: float = 1.52
     gate_chi2: float = 9.21
+    event_gate_chi2: float = 4.0
+    events_when: str = "cnn_missing"
     reacquire_after: int = 1
     max_misses: int = 8
     max_coast_us: int = 1_000_000
@@ -109,7 +124,8 @@ class TrackerConfig:
     def __post_init__(self) -> None:
         for name in ("cv_accel_psd", "ca_jerk_psd", "mode_sojourn_s", "init_velocity_std_px_s",
                      "init_accel_std_px_s2", "cnn_noise_floor_px", "event_noise_floor_px",
-                     "gate_chi2", "max_position_std_px", "default_box_px"):
+                     "gate_chi2", "event_gate_chi2", "max_position_std_px",
+                     "default_box_px"):
             v = getattr(self, name)
             if not (is_real_number(v) and math.isfinite(v) and v > 0):
                 raise ValueError(f"TrackerConfig.{name} must be a finite number > 0; got {v!r}")
@@ -117,6 +133,9 @@ class TrackerConfig:
             v = getattr(self, name)
             if not (is_real_number(v) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"TrackerConfig.{name} must be a finite number ≥ 0; got {v!r}")
+        if self.events_when not in EVENTS_WHEN:
+            raise ValueError(f"TrackerConfig.events_when must be one of {EVENTS_WHEN}; got "
+                             f"{self.events_when!r}")
         for name in ("reacquire_after", "max_misses", "max_coast_us", "history_us"):
             v = getattr(self, name)
             if not (isinstance(v, int | np.integer) and not isinstance(v, bool) and v >= 1):
@@ -405,11 +424,12 @@ def position_std_px(est: Gaussians) -> float:
 
 def _gated_update(est: Gaussians | None, z: Measurement, config: TrackerConfig
                   ) -> tuple[Gaussians | None, bool]:
-    """``z`` applied when it lies inside the gate of ``est``; ``(estimate, applied)``."""
+    """``z`` applied when it lies inside its source's gate around ``est``;
+    ``(estimate, applied)``."""
     if est is None:
         return est, False
     _, _, d2 = innovation(est, z)
-    if d2 > config.gate_chi2:
+    if d2 > (config.gate_chi2 if z.source == "cnn" else config.event_gate_chi2):
         return est, False
     return update(est, z), True
 
@@ -567,6 +587,8 @@ def _advance(state: TrackState, t_us: int, ego: EgoMotion, camera: Camera,
                          f"{last_t} µs")
     est = state.estimate
     ok = False
+    if config.events_when == "cnn_missing" and state.misses == 0:
+        event = None  # not offered: it stays out of the history, and of replays
     if est is not None:
         est = predict(est, (t_us - last_t) * 1e-6, ego, camera, config)
         if event is not None:

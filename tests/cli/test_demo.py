@@ -9,7 +9,8 @@ import cv2
 from spikefuse.cli import main
 
 TINY = ["demo", "--oracle", "--seconds", "0.5", "--size", "96x72", "--worlds", "sparse-forest",
-        "dense-forest", "--trajectories", "straight", "escape", "--seeds", "0", "--jobs", "1"]
+        "dense-forest", "--trajectories", "straight", "escape", "--seeds", "0", "--jobs", "1",
+        "--modes", "cnn", "fused"]
 ARGS = [*TINY, "--cnn-latency-ms", "30"]
 
 

@@ -87,7 +87,7 @@ def test_hand_computed_single_update():
 @pytest.mark.parametrize("latency_steps", [7, 31])
 def test_delayed_measurement_equals_on_time_and_repropagated(latency_steps):
     rng = np.random.default_rng(3)
-    cfg = TrackerConfig()
+    cfg = TrackerConfig(events_when="always")
     truth = [cv_truth(k * DT) for k in range(0, 260)]
     frames = list(range(0, 200, 9))
     noisy = {k: (truth[k][0] + rng.normal(0, 1.0), truth[k][1] + rng.normal(0, 1.0))
@@ -111,7 +111,7 @@ def test_delayed_measurement_equals_on_time_and_repropagated(latency_steps):
 
 
 def test_measurement_outside_the_gate_changes_nothing():
-    cfg = TrackerConfig()
+    cfg = TrackerConfig(events_when="always")
     res = [detection(0, (100.0, 100.0)), detection(10 * DT, (101.0, 100.0))]
     far = {15: Measurement(15 * DT, (180.0, 30.0), 3.0, "event")}
     s_without, o_without = run(res, 20, cfg)
@@ -224,3 +224,18 @@ def test_a_result_from_the_future_is_refused_and_old_misses_are_stale():
         tracker_step(state, 2 * DT, EgoMotion(), CAM, cfg, [detection(3 * DT, (5.0, 5.0))])
     _, outs = run([detection(0, (50.0, 50.0)), CnnResult(0, 30 * DT, False)], 35, cfg)
     assert outs[29].stale_cnn == 1  # the miss's frame is older than the history
+
+
+def test_events_only_while_the_cnn_misses_and_in_their_own_gate():
+    near = {15: Measurement(15 * DT, (101.5, 100.5), 3.0, "event"),
+            25: Measurement(25 * DT, (101.5, 100.5), 3.0, "event")}
+    res = [detection(0, (100.0, 100.0)), detection(10 * DT, (101.0, 100.0)),
+           CnnResult(20 * DT, 20 * DT, False)]
+    _, outs = run(res, 30, TrackerConfig(events_when="cnn_missing"), events=near)
+    assert not outs[14].event_accepted  # the CNN's last run found the target
+    assert outs[24].event_accepted  # after its miss the events carry the track
+    _, outs = run(res, 30, TrackerConfig(events_when="always", event_gate_chi2=1e-6),
+                  events=near)
+    assert not outs[14].event_accepted and not outs[24].event_accepted
+    with pytest.raises(ValueError, match="events_when"):
+        TrackerConfig(events_when="sometimes")

@@ -9,9 +9,11 @@ import cv2
 import numpy as np
 import pytest
 
+from spikefuse.sim.chase import CHASE_MODES
 from spikefuse.sim.chase_protocol import (
     CHASE_SCORE_THRESHOLD,
     PROTOCOL_CNN_LATENCY_MS,
+    PROTOCOL_MODES,
     PROTOCOL_SECONDS,
     PROTOCOL_SEEDS,
     PROTOCOL_TRAJECTORIES,
@@ -137,14 +139,18 @@ def test_the_demo_spells_the_protocol_as_this_module():
     assert demo_cmd.TRAJECTORIES == PROTOCOL_TRAJECTORIES
     assert demo_cmd.SEEDS == PROTOCOL_SEEDS
     assert demo_cmd.CNN_LATENCY_MS == PROTOCOL_CNN_LATENCY_MS
+    assert demo_cmd.MODES == PROTOCOL_MODES
+    assert demo_cmd.CHOICES_MODES == CHASE_MODES
     parser = argparse.ArgumentParser()
     demo_cmd.add_arguments(parser)
     defaults = parser.parse_args([])
     assert defaults.seconds == PROTOCOL_SECONDS
-    assert defaults.seeds == list(PROTOCOL_SEEDS)
+    assert defaults.seeds == [PROTOCOL_SEEDS[0]]
+    assert set(demo_cmd.DEMO_SEEDS) <= set(PROTOCOL_SEEDS)
     assert defaults.cnn_latency_ms == PROTOCOL_CNN_LATENCY_MS
     assert parser.parse_args(["--cnn-latency-ms", "measured"]).cnn_latency_ms is None
     assert defaults.worlds == list(PROTOCOL_WORLDS)
+    assert defaults.modes == list(PROTOCOL_MODES)
     assert defaults.trajectories == list(PROTOCOL_TRAJECTORIES)
 
 
