@@ -23,7 +23,7 @@ Filter settings: span 10, θ = 0, histogram bins of 10 px, ``Δ_v = 0.05`` px pe
 (the scene sweeps at most ≈0.45 px per 3.78 ms epoch here, all in bin 0 with the default
 ``Δ_v = 1`` px, where no velocity table can act — the setting the project's sim tests use).
 
-Metrics (DESIGN.md, radius ``--radius`` px, each output scored at its epoch's end):
+Metrics (docs/design.md, radius ``--radius`` px, each output scored at its epoch's end):
 ``accuracy`` = outputs within the radius / outputs (an output while the prey is out of view is
 wrong); ``hit`` = visible epochs with an output within the radius / visible epochs;
 ``F1`` = the harmonic mean of accuracy and hit; ``tracking`` = visible epochs at which the

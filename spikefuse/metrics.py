@@ -1,4 +1,4 @@
-"""Localization metrics (DESIGN.md, "Fusion, time and metrics").
+"""Localization metrics (docs/design.md, "Metrics").
 
 Pure functions over output streams: each output has an availability time (µs), a position
 ``(x, y)`` px and a ``found`` flag; the truth is a :class:`~spikefuse.events.GroundTruth`,

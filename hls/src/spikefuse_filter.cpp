@@ -1,4 +1,4 @@
-/* spikefuse_filter.cpp — one epoch of the ego-motion filter (DESIGN.md, "exact semantics"), for
+/* spikefuse_filter.cpp — one epoch of the ego-motion filter (docs/design.md, "The ego-motion filter (exact semantics)"), for
  * Vitis HLS and for g++ C-simulation.
  *
  * Memory layout (sizes in sf_params.h; see hls/README.md):

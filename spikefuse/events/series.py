@@ -13,7 +13,7 @@ class SampleHoldSeries:
     """Readings at increasing times, held until the next one.
 
     ``at(t)`` is the latest reading at or before ``t``; before the first reading it is the first
-    reading (DESIGN.md, "Time base").
+    reading (docs/design.md, "Conventions").
 
     Attributes:
         t_us: reading times in µs, shape ``(N,)``, non-decreasing, ``N ≥ 1``.

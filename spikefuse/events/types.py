@@ -1,6 +1,6 @@
 """The event type and the conventions every spikefuse module follows.
 
-This module is the one place that states the conventions (see DESIGN.md):
+This module is the one place that states the conventions (see docs/design.md):
 
 - Image coordinates: ``x`` is the column (0 … W−1, left to right), ``y`` the row (0 … H−1, top to
   bottom). A position is ``(x, y)`` in pixels. Tensors are ``(B, C, H, W)``.

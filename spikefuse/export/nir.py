@@ -30,8 +30,8 @@ Mapped (node names in brackets)::
   ``Σ_k ΔV[k]·t_k = V[bin]``.
 - **Layer 2** ``IF`` (``r = 1``, ``v_threshold = θ``, reset 0): one step from rest integrates
   ``E − I_v − I_d`` and spikes iff it exceeds ``θ`` — the filter's rule (an epoch's neuron
-  "spikes at least once iff its final membrane exceeds θ", DESIGN.md). NIR sums a node's inputs;
-  the interpreter adds them in edge order (``E``, then ``−I_v``, then ``−I_d``: exactly
+  "spikes at least once iff its final membrane exceeds θ", docs/design.md). NIR sums a node's
+  inputs; the interpreter adds them in edge order (``E``, then ``−I_v``, then ``−I_d``: exactly
   ``(E − I_v) − I_d``).
 - **Layer 3** AND: ``IF`` with threshold 1 on ``S_h + S_v``.
 - **Layer 4** histograms: ``SumPool2d`` over ``β`` rows × the width and the height × ``β``

@@ -6,7 +6,7 @@ far as the camera's own rotation goes — has moved in the image. :class:`Rotati
 integrates the gyro's angular velocity over the fusion's steps; :func:`rotate_pixel` moves a
 pixel by the rotation between two of its times. The target's own motion is not predicted.
 
-Conventions (DESIGN.md): camera frame x right, y down, z forward; the angular velocity is in
+Conventions (docs/design.md): camera frame x right, y down, z forward; the angular velocity is in
 that frame, rad/s. A static direction ``d`` (camera coordinates before the rotation) has the
 coordinates ``Rᵀ·d`` after the camera turned by ``R`` (``R``'s columns are the new axes in the
 old frame); to first order a point at the image centre moves by ``(−f_x·ω_y, f_y·ω_x)·dt``.

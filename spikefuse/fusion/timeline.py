@@ -1,6 +1,6 @@
 """A latency-true timeline: SNN epochs, one CNN engine with a latency, and the fusion.
 
-Time is simulated, in µs, on one clock (DESIGN.md, "Fusion (Algorithm 2), time and metrics"):
+Time is simulated, in µs, on one clock (docs/design.md, "Time and latency"):
 
 - SNN epoch ``k`` ends at ``e_k``; its output is available at ``a_k = e_k + snn_latency_us``.
   The fusion steps once per epoch, at ``a_k``, and its output is available at

@@ -1,6 +1,6 @@
 """Algorithm 2: the suspicion-score fusion of SNN outputs with CNN detections.
 
-The fusion runs once per SNN epoch (DESIGN.md, "Fusion (Algorithm 2), time and metrics").
+The fusion runs once per SNN epoch (docs/design.md, "Fusion (Algorithm 2)" and "Time and latency").
 Its state is explicit (:class:`FusionState`): the suspicion level, the anchor (the latest CNN
 detection's centre, moved along by consistent SNN outputs) and the previous SNN position.
 :func:`fusion_step` is the pure function; :class:`FusionTracker` only holds the config and the

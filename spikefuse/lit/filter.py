@@ -1,6 +1,7 @@
 """Fine-tuning the ego-motion filter with surrogate gradients (``FilterModule``).
 
-The hard-coded filter (DESIGN.md, "exact semantics") is the initialization of a trainable one:
+The hard-coded filter (docs/design.md, "The ego-motion filter (exact semantics)") is the
+initialization of a trainable one:
 :class:`~spikefuse.snn.module.EgoMotionFilter` with ``learnable=True`` makes the span kernels,
 the velocity and depth tables and ``θ`` parameters; its forward pass is the same function (the
 spikes are exact Heaviside steps), and the surrogate (:class:`~spikefuse.snn.surrogate.
@@ -41,13 +42,13 @@ recordings (``val/f1``, the default monitor of ``train/train.py``; to beat the c
 filter's accuracy, ``eval/finetune_filter.py`` keeps the most accurate validation state whose
 hit rate is at least the start's, on four validation runs — see ``train/README.md``).
 
-Constraints (DESIGN.md, "Learnable form") hold throughout: the module applies them in every
+Constraints (docs/design.md, "Learnable form") hold throughout: the module applies them in every
 forward pass (kernels ``max(raw, 0)`` on their fixed ``s`` taps, tables
 ``cummax([T0, raw])``), and :func:`project_constraints` writes the constrained values back
 into the raw parameters after every optimizer step, so raw and effective values coincide and a
 weight at 0 keeps its gradient (it can grow back).
 
-Validation metrics (:class:`LocalizationCounts`, DESIGN.md's definitions; the output of an
+Validation metrics (:class:`LocalizationCounts`, docs/design.md's definitions; the output of an
 epoch is available at its end and scored against the ground truth held then): ``accuracy``
 (outputs within ``radius_px`` / outputs; an output while the prey is absent is wrong),
 ``hit_rate`` (visible epochs with an output within the radius / visible epochs), ``recall``
@@ -408,7 +409,7 @@ COUNT_KEYS = ("outputs", "correct", "visible", "seen", "absent", "false_alarms",
 
 
 class LocalizationCounts:
-    """Accumulates DESIGN.md's localization metrics over epochs, per recording in time order.
+    """Accumulates docs/design.md's localization metrics over epochs, per recording in time order.
 
     ``update`` takes a batch of epoch outputs; each recording's epochs must arrive in
     increasing order (the evaluation streams guarantee it) because tracking accuracy follows
@@ -751,7 +752,7 @@ def evaluate_filter(
     batch_size: int = 32,
     max_epochs_per_recording: int | None = None,
 ) -> dict[str, float]:
-    """DESIGN.md's localization metrics of a filter on whole recordings, epoch by epoch.
+    """docs/design.md's localization metrics of a filter on whole recordings, epoch by epoch.
 
     Streams every epoch of every recording (in time order, in this process) through ``filt``
     (hard-coded or learned) and scores its outputs with :class:`LocalizationCounts`.

@@ -33,8 +33,8 @@ Logged under ``val/`` (and ``test/``): ``fused_accuracy``, ``fused_hit_rate``,
 detector on the frames it ran on as ``cnn_centre_acc`` (runs on frames with the drone whose top
 box centre is within ``radius_px`` of the frame's true centre), ``cnn_recall`` (… that reported
 a drone) and ``cnn_runs``. Metrics follow :class:`~spikefuse.lit.filter.LocalizationCounts`
-(DESIGN.md's definitions, the fused output of an epoch available at its end) and are summed over
-DDP ranks.
+(docs/design.md's definitions, the fused output of an epoch available at its end) and are
+summed over DDP ranks.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 :class:`RecordingDataModule` streams recordings (the project's HDF5 files from
 ``spikefuse simulate``, or anything :func:`~spikefuse.events.open_recording` reads) epoch by
-epoch. One sample is one SNN epoch of ``epoch_us`` µs (DESIGN.md, "Time base"), a dict of
+epoch. One sample is one SNN epoch of ``epoch_us`` µs (docs/design.md, "Conventions"), a dict of
 tensors:
 
 - ``counts`` int16 ``(1, H, W)``: events per pixel in the epoch (after the polarity setting,
@@ -13,7 +13,7 @@ tensors:
 - ``depth`` float32 ``(1, H, W)``: depth in m held at the epoch start; zeros (= unknown, depth
   bin 0) when the recording has none, with ``has_depth`` False;
 - ground truth held at the epoch **end** (when the filter's output is available, the moment
-  DESIGN.md's metrics score it): ``center`` float64 ``(2,)`` px (NaN when not visible),
+  docs/design.md's metrics score it): ``center`` float64 ``(2,)`` px (NaN when not visible),
   ``box`` float64 ``(4,)`` ``(x, y, w, h)`` px, ``visible`` and ``labelled`` bool (a recording
   without ground truth, or an epoch past ``labelled_until_us``, is unlabelled and never
   visible);
@@ -107,8 +107,8 @@ def count_epochs(t_start_us: int, t_end_us: int, epoch_us: int) -> int:
 def box_mask(box_xywh, height: int, width: int, margin_px: float = 0.0) -> np.ndarray:
     """Rasterizes a ground-truth box into a mask.
 
-    Pixel ``(x, y)`` (its centre at integer coordinates, DESIGN.md's image convention) is in the
-    mask iff ``x0 − m ≤ x ≤ x0 + w + m`` and ``y0 − m ≤ y ≤ y0 + h + m``.
+    Pixel ``(x, y)`` (its centre at integer coordinates, docs/design.md's image convention) is in
+    the mask iff ``x0 − m ≤ x ≤ x0 + w + m`` and ``y0 − m ≤ y ≤ y0 + h + m``.
 
     Args:
         box_xywh: ``(x0, y0, w, h)`` in px (top-left corner); any NaN → an empty mask.

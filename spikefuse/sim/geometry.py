@@ -4,7 +4,7 @@ Conventions (the renderer, the prey and the simulator all follow them):
 
 - **World frame**: ``x`` east, ``y`` north, ``z`` up, in metres. The ground is the plane
   ``z = 0``.
-- **Camera frame** (DESIGN.md): ``x`` right, ``y`` down, ``z`` forward (the optical axis).
+- **Camera frame** (docs/design.md): ``x`` right, ``y`` down, ``z`` forward (the optical axis).
 - A :class:`Pose` holds the camera centre in the world and the rotation **world-from-camera**
   ``R`` (its columns are the camera's ``x``, ``y``, ``z`` axes written in world coordinates), so
   a camera-frame vector ``v_c`` is ``R @ v_c`` in the world and a world point ``p`` is

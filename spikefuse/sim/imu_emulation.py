@@ -7,7 +7,7 @@ at the epoch boundaries to :func:`epoch_self_velocity`.
 
 Conventions:
 
-- **Axes.** Every reading is in the camera frame (x right, y down, z forward; DESIGN.md), i.e.
+- **Axes.** Every reading is in the camera frame (x right, y down, z forward; docs/design.md), i.e.
   the IMU is assumed aligned with the pixel array, as on iniVation cameras, so
   :func:`spikefuse.events.imu.self_velocity_from_gyro` with its default (identity) mapping reads
   the emulated gyro as it is: yaw is about camera ``y``, pitch about camera ``x``.

@@ -1,7 +1,7 @@
 """The predator–prey simulator: world + prey + predator → a :class:`Recording`.
 
 :func:`simulate` steps time in integer µs and produces every stream of the project's recording
-format (DESIGN.md, "Data formats"):
+format (docs/design.md, "Data formats"):
 
 - **events** — the intensity render is fed to :class:`~spikefuse.events.emulate.DvsEmulator`
   (the same emulator the video → events mode uses) at an **adaptive sub-frame rate**: each
@@ -14,7 +14,7 @@ format (DESIGN.md, "Data formats"):
   clipped to ``[min_render_us, max_render_us]`` and never cross a control tick, a frame or a
   depth time;
 - **RGB frames** at ``fps`` (30) and **depth** at ``depth.fps`` (90; optional multiplicative
-  noise, holes and a maximum range; unknown depth is stored as 0, DESIGN.md's convention);
+  noise, holes and a maximum range; unknown depth is stored as 0, docs/design.md's convention);
 - **ground truth** at every epoch start ``k·epoch_us`` *and* at every frame time, merged into
   one time-sorted :class:`GroundTruth` (the recording format holds one), all with the exact
   amodal box (:func:`spikefuse.sim.drone.ground_truth_box`, closed form, tens of µs): frame

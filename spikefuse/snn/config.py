@@ -2,8 +2,8 @@
 
 Every implementation of the filter (the frame-based reference :func:`~spikefuse.snn.reference.
 algorithm1`, the torch module, the event-driven :class:`~spikefuse.snn.streaming.StreamingFilter`,
-exports) computes the semantics of DESIGN.md ("The ego-motion filter (the SNN) — exact
-semantics"). The float maths that could differ between implementations is fixed here, as pure
+exports) computes the semantics of docs/design.md ("The ego-motion filter (exact
+semantics)"). The float maths that could differ between implementations is fixed here, as pure
 functions, so that they agree bit for bit:
 
 - velocity bin: ``min(K_v, floor(((|v| · epoch_us) / 1e6) / Δ_v))`` in float64, in exactly that
@@ -88,7 +88,8 @@ def _check_table(name: str, table, require_zero_first: bool) -> tuple[float, ...
 
 @dataclass(frozen=True)
 class FilterConfig:
-    """Settings of the ego-motion filter (DESIGN.md, "exact semantics").
+    """Settings of the ego-motion filter (docs/design.md, "The ego-motion filter (exact
+    semantics)").
 
     Attributes:
         height: sensor height ``H`` in px (≥ 1).

@@ -1,7 +1,7 @@
 """The ego-motion filter as a torch module: hard-coded (the paper's SNN) or learnable.
 
-:class:`EgoMotionFilter` evaluates one epoch of DESIGN.md's "exact semantics" on a batch of count
-frames, with the four layers as tensor operations:
+:class:`EgoMotionFilter` evaluates one epoch of docs/design.md's "The ego-motion filter (exact
+semantics)" on a batch of count frames, with the four layers as tensor operations:
 
 1. **DVS neurons**: ``b = min(c, 1)`` (binarize) or ``b = c``;
 2. **span neurons 2H / 2V**: fixed sparse convolutions, a ``(1, s)`` kernel for 2H

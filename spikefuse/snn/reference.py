@@ -1,6 +1,6 @@
 """The frame-based reference of the ego-motion filter (the paper's Algorithm 1), in numpy.
 
-Readable, not fast (``O(s·H·W)`` per epoch): this is the executable statement of DESIGN.md's
+Readable, not fast (``O(s·H·W)`` per epoch): this is the executable statement of docs/design.md's
 "exact semantics" against which every other implementation is tested.
 """
 
@@ -92,7 +92,7 @@ def algorithm1(
     depth: np.ndarray | None,
     cfg: FilterConfig,
 ) -> FilterOutput:
-    """One epoch of the ego-motion filter, frame-based (DESIGN.md's exact semantics).
+    """One epoch of the ego-motion filter, frame-based (docs/design.md's exact semantics).
 
     1. ``b = min(c, 1)`` when ``cfg.binarize`` else ``b = c``;
     2. ``E_h``, ``E_v`` by :func:`span_excitation`;

@@ -1,8 +1,9 @@
 """The event-driven (``O(m)``) ego-motion filter: events in, one position per epoch out.
 
-:class:`StreamingFilter` computes exactly :func:`~spikefuse.snn.reference.algorithm1` (DESIGN.md,
-"exact semantics") with numba kernels (:mod:`spikefuse.snn.kernels`) and persistent state, so the
-hot path allocates no ``H × W`` array per epoch (only the two small histograms and the output):
+:class:`StreamingFilter` computes exactly :func:`~spikefuse.snn.reference.algorithm1`
+(docs/design.md, "The ego-motion filter (exact semantics)") with numba kernels
+(:mod:`spikefuse.snn.kernels`) and persistent state, so the hot path allocates no ``H × W``
+array per epoch (only the two small histograms and the output):
 
 - ``push(events)`` is layer 1: it records each event (a bit per pixel with ``binarize``, else a
   count) and, on the *sparse* path, adds its span weights to the ``2s`` layer-2 membrane
@@ -31,7 +32,7 @@ position, ``found`` and the histograms are produced.
 Position bias: span neurons lie to the right of (2H) and above (2V) their DVS neuron, so a
 compact, dense active region loses about ``I_vh`` columns on its left and ``I_vv`` rows at its
 bottom: its histogram peaks sit about ``(I_vh/2, −I_vv/2)`` px from its centre. The output
-reports the peaks as DESIGN.md defines them, without correction.
+reports the peaks as docs/design.md defines them, without correction.
 """
 
 from __future__ import annotations
@@ -105,7 +106,7 @@ def epoch_inputs(
 ) -> Iterator[tuple[Epoch, float, float, np.ndarray | None]]:
     """The filter's inputs per epoch: events, held self-velocity, held depth.
 
-    Slow streams are sampled and held at each epoch's *start* (DESIGN.md, "Time base"):
+    Slow streams are sampled and held at each epoch's *start* (docs/design.md, "Conventions"):
     velocity by :func:`velocity_source` (zero when there is none), depth from
     ``recording.depth`` (``None`` when absent); a depth map is read from its series only when
     the held reading changes.

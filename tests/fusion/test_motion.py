@@ -251,3 +251,20 @@ def test_compensation_collapses_a_static_edge_to_one_column(rng):
     # pure rotation: a depth with zero velocity changes nothing
     dx, _ = compensate_events(x, y, t_us, epoch_us, CAM, w, [0.0, 0.0, 0.0], 3.0)
     np.testing.assert_array_equal(dx, cx)
+
+
+def test_rotation_following_is_the_motion_fields_rotation_to_first_order():
+    """Algorithm 2's held positions follow the camera with the exact rotation
+    (``rotate_pixel``); over one epoch it agrees with the motion field's rotational part."""
+    from spikefuse.fusion.ego import rotate_pixel, rotation_from_vector
+    from spikefuse.fusion.motion import Camera, motion_field
+
+    cam = Camera(228.5, 228.5, 159.5, 119.5)
+    omega = np.array([0.4, -1.2, 0.3])
+    dt = 3780e-6
+    rng = np.random.default_rng(7)
+    for x, y in rng.uniform((0, 0), (320, 240), (20, 2)):
+        exact = rotate_pixel((x, y), rotation_from_vector(omega * dt), *cam)
+        u, v = motion_field(x, y, cam, omega)
+        assert exact[0] == pytest.approx(x + float(u) * dt, abs=0.02)
+        assert exact[1] == pytest.approx(y + float(v) * dt, abs=0.02)

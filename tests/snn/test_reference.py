@@ -1,4 +1,4 @@
-"""Hand-computed micro-cases of the reference (Algorithm 1, DESIGN.md's exact semantics)."""
+"""Hand-computed micro-cases of the reference (Algorithm 1, docs/design.md's exact semantics)."""
 
 from __future__ import annotations
 
