@@ -5,14 +5,15 @@ readouts against the ground truth.
     python eval/tracker_noise.py --seeds 10 --jobs 2
 
 Each chase steers on the tracker with CNN results alone (the event readouts are computed in
-the gate and recorded, not applied: ``ChaseConfig.readout_applies=False``), with the shipped
-detector at the protocol's CNN latency. For each source the noise model of
+the gate at every epoch and recorded, not applied: ``ChaseConfig.readout_applies=False``), with
+the shipped detector at the protocol's CNN latency. For each source the noise model of
 :class:`~spikefuse.fusion.kalman.TrackerConfig` is fitted: ``σ = max(floor, k·box)`` with
 ``box = √(w·h)`` of the last CNN box (px). ``k`` is the robust standard deviation per axis
-(1.4826 × the median absolute error) of the errors divided by the box size, and the floor the
+(1.4826 × the median absolute error) of the errors divided by the box size, the floor the
 robust standard deviation of the errors of boxes under 10 px. Only samples with the prey
 visible count; detections farther than 3 box sizes from the truth (false detections) are left
-out of the CNN's fit and counted.
+out of the CNN's fit and counted. The tracker's event noise is 4 × the readout's fitted ``k``
+(its 4-epoch buffer correlates successive readouts: see ``TrackerConfig``).
 """
 
 from __future__ import annotations
@@ -46,7 +47,8 @@ def chase_errors(job: ChaseJob) -> tuple[np.ndarray, np.ndarray]:
 
     torch.set_num_threads(1)
     sim, fcfg, chase = chase_setup(job)
-    chase = dataclasses.replace(chase, readout_applies=False)
+    chase = dataclasses.replace(chase, readout_applies=False,  # every epoch's readout logged
+                                tracker=dataclasses.replace(chase.tracker, events_when="always"))
     det = FrameDetector.from_checkpoint(job.detector, score_threshold=job.score_threshold)
     _, ctl, rec = run_chase(sim, chase, det, filter_config=fcfg)
     gt = rec.ground_truth

@@ -87,7 +87,9 @@ class TrackerConfig:
         event_gate_chi2: the gate on an event measurement's normalised innovation.
         events_when: when event measurements are offered to the tracker: ``"always"``, or
             ``"cnn_missing"``: only while the CNN's latest run found nothing (the target hidden
-            or lost to the detector), so the events carry the track where the CNN cannot.
+            or lost to the detector), so the events carry the track where the CNN cannot. The
+            rule reads the runs handed over before the step: a step that hands over a new run
+            decides on the one before it.
         reacquire_after: CNN detections outside the gate in a row that restart the track.
         max_misses: CNN runs in a row without a detection that end the track.
         max_coast_us: the longest time without an accepted CNN detection, µs.
@@ -643,6 +645,12 @@ def tracker_step(state: TrackState, t_us: int, ego: EgoMotion, camera: Camera,
         ValueError: when ``t_us`` is not after the previous step.
     """
     t = int(t_us)
+    if event is not None and not (event.source == "event" and event.sigma_px > 0 and
+                                  all(math.isfinite(float(v)) for v in event.position)):
+        raise ValueError(f"the event measurement must have source 'event', a finite position "
+                         f"and sigma_px > 0; got {event!r}")
+    if not all(math.isfinite(float(v)) for v in ego.omega_rad_s):
+        raise ValueError(f"the angular velocity must be finite rad/s; got {ego.omega_rad_s!r}")
     state, _ = _advance(state, t, ego, camera, config, event)
     state, accepted, stale = apply_cnn_results(state, cnn_results, camera, config)
     cutoff = t - config.history_us

@@ -332,12 +332,22 @@ class FusionTimeline:
                                  f"{self._camera!r}")
             self._rotation = RotationHistory(int(start_us))
         self.target: TargetTracker | None = None
+        """The target tracker (with ``tracker``); its ``stale`` CNN results, dropped as older
+        than its history, are counted in ``tracker_stale``."""
         self.readout = readout
         self.apply_readout = bool(apply_readout)
         self.readout_log: list[tuple] = []
         self._events: EventBuffer | None = None
+        self._track_pending: list[CnnResult] = []  # available, frame after the last epoch end
+        self.tracker_stale = 0
         if tracker is not None:
-            self.target = TargetTracker(as_camera(intrinsics), tracker, int(start_us))
+            if tracker.history_us <= self.cnn_latency_us:
+                raise ValueError(f"the tracker's history ({tracker.history_us} µs) must reach "
+                                 f"further back than the CNN's latency ({self.cnn_latency_us} "
+                                 "µs), or no CNN result could be applied")
+            # the history starts just before the clock, so a first epoch ending at the start
+            # still moves the tracker forward
+            self.target = TargetTracker(as_camera(intrinsics), tracker, int(start_us) - 1)
             if readout is not None:
                 self._events = EventBuffer(readout.epochs)
 
@@ -379,10 +389,19 @@ class FusionTimeline:
         """One step of the target tracker at the epoch end ``e``: the CNN results as of their
         frames, the event readout in the gate; its output replaces Algorithm 2's."""
         ego = EgoMotion(tuple(float(v) for v in omega_cam_rad_s))
+        # a result available by the step (epoch end + SNN latency) may come from a frame
+        # captured after the epoch end: it waits for the first epoch end at or after it
+        ready = self._track_pending + list(results)
+        results = tuple(r for r in ready if r.frame_t_us <= e)
+        self._track_pending = [r for r in ready if r.frame_t_us > e]
         measurement = None
+        cfg = self.target.config
+        offered = cfg.events_when == "always" or self.target.state.misses > 0
         if self._events is not None:
             self._events.add(events if events is not None else empty_events(), e, omega_cam_rad_s)
-            pred = self.target.prediction(e, ego, results)
+            # (a readout the tracker would not be offered is not computed, but for the log)
+            pred = self.target.prediction(e, ego, results) \
+                if offered or not self.apply_readout else None
             if pred is not None:
                 st = self.target.state
                 box = st.box_px if st.box_px > 0 else self.target.config.default_box_px
@@ -398,6 +417,7 @@ class FusionTimeline:
                     if not self.apply_readout:
                         measurement = None
         out = self.target.step(e, ego, results, measurement)
+        self.tracker_stale += out.stale_cnn
         nan = (float("nan"), float("nan"))
         if not out.found:
             return FusedOutput(False, nan, SOURCE_NONE, alg2.suspicion, alg2.request_cnn, False,

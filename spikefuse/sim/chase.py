@@ -51,13 +51,13 @@ with Falanga et al.'s event readout in the same gate), ``alg2`` (Algorithm 2), `
 paper's CNN-only: the last detection held), ``snn`` (the global SNN output alone)."""
 
 TRACKER_MODES = ("fused", "cnn-track", "falanga")
+"""The modes that steer on the target tracker (:mod:`spikefuse.fusion.kalman`)."""
 
 MANEUVER_WINDOW_S = 0.3
 """The time after each prey manoeuvre that ``maneuver_median_error_px`` covers, s."""
 
 CLOSE_DISTANCE_M = 3.0
 """The close phase (the paper's case 3): the predator within this distance of the prey, m."""
-"""The modes that steer on the target tracker (:mod:`spikefuse.fusion.kalman`)."""
 
 
 def steering_stream(mode: str) -> str:
@@ -315,11 +315,12 @@ class ChaseController:
             i -= 1
         return None
 
-    def _size_fraction(self) -> float | None:
-        runs = [r for r in self.timeline.cnn_runs if r.found and r.box is not None]
-        if not runs:
-            return None
-        return runs[-1].box_area_px2 / float(self.width * self.height)
+    def _size_fraction(self, t_us: int) -> float | None:
+        """The image share of the latest CNN box available at ``t_us`` (``None``: none yet)."""
+        for r in reversed(self.timeline.cnn_runs):
+            if r.available_t_us <= t_us and r.found and r.box is not None:
+                return r.box_area_px2 / float(self.width * self.height)
+        return None
 
     def __call__(self, t_s: float, obs: Observation) -> VelocityCommand:
         t_us = int(obs.t_us)
@@ -351,7 +352,7 @@ class ChaseController:
         (x, y), _ = est
         off_x = (x - self.width / 2) / (self.width / 2)
         off_y = (y - self.height / 2) / (self.height / 2)
-        size = self._size_fraction()
+        size = self._size_fraction(t_us)
         if size is None or cfg.mode == "snn":
             speed = cfg.approach_speed_m_s * cfg.unknown_size_speed_fraction
         else:

@@ -302,3 +302,23 @@ def test_tracker_and_readout_need_what_they_use():
         FusionTimeline(frames, lambda k: HIT, 1000, tracker=TrackerConfig())
     with pytest.raises(ValueError, match="tracker too"):
         FusionTimeline(frames, lambda k: HIT, 1000, readout=ReadoutConfig())
+
+
+def test_the_tracker_waits_for_frames_after_the_epoch_and_needs_history_for_the_latency():
+    from spikefuse.events.recording import CameraIntrinsics
+    from spikefuse.fusion.kalman import TrackerConfig
+
+    intr = CameraIntrinsics(200.0, 200.0, 160.0, 120.0, 320, 240)
+    n = 30
+    ends = np.arange(1, n + 1) * 4000
+    frames = np.arange(0, n * 4000, 1000)  # frames between epoch ends
+    tl = run_timeline(ends, np.zeros(n, bool), np.zeros((n, 2)), frames, lambda i: HIT,
+                      cnn_latency_us=1000, snn_latency_us=3000,
+                      schedule=CnnSchedule(mode="max_rate"), start_us=4000,
+                      omega_cam_rad_s=np.zeros((n, 3)), intrinsics=intr,
+                      tracker=TrackerConfig())
+    assert tl.streams["fused"].arrays()["found"][2:].all() and tl.tracker_stale == 0
+    with pytest.raises(ValueError, match="further back than the CNN's latency"):
+        run_timeline(ends, np.zeros(n, bool), np.zeros((n, 2)), frames, lambda i: HIT,
+                     cnn_latency_us=36000, omega_cam_rad_s=np.zeros((n, 3)), intrinsics=intr,
+                     tracker=TrackerConfig(history_us=20000))
