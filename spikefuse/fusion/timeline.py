@@ -55,6 +55,7 @@ from spikefuse.fusion.readout import (
 )
 from spikefuse.fusion.tracker import (
     SOURCE_NONE,
+    SOURCE_SNN,
     SOURCE_TRACK,
     SOURCE_TRACK_EVENT,
     CnnResult,
@@ -270,6 +271,9 @@ class FusionTimeline:
         apply_readout: the readouts update the tracker; ``False``: they are only recorded in
             ``readout_log`` (``(t_us, position, strength, predicted position, window half
             size px, box px)`` per readout), to estimate their noise from data.
+        snn_reacquire: with a tracker, while it has no track, the fused output is Algorithm 2's
+            when that is the SNN's position (the suspicion above its threshold: the paper's
+            case 1, finding the target before any CNN result); ``False``: no output then.
 
     Raises:
         ValueError: for a negative latency, ``intrinsics`` without finite ``fx, fy > 0, cx,
@@ -290,6 +294,7 @@ class FusionTimeline:
         tracker: TrackerConfig | None = None,
         readout: ReadoutConfig | None = None,
         apply_readout: bool = True,
+        snn_reacquire: bool = False,
     ) -> None:
         if tracker is None and readout is not None:
             raise ValueError("an event readout feeds the target tracker: give tracker too")
@@ -336,6 +341,7 @@ class FusionTimeline:
         than its history, are counted in ``tracker_stale``."""
         self.readout = readout
         self.apply_readout = bool(apply_readout)
+        self.snn_reacquire = bool(snn_reacquire)
         self.readout_log: list[tuple] = []
         self._events: EventBuffer | None = None
         self._track_pending: list[CnnResult] = []  # available, frame after the last epoch end
@@ -420,6 +426,8 @@ class FusionTimeline:
         self.tracker_stale += out.stale_cnn
         nan = (float("nan"), float("nan"))
         if not out.found:
+            if self.snn_reacquire and alg2.source == SOURCE_SNN:
+                return alg2  # no track: the global SNN output finds the target (case 1)
             return FusedOutput(False, nan, SOURCE_NONE, alg2.suspicion, alg2.request_cnn, False,
                                e, alg2.snn_trusted)
         source = SOURCE_TRACK_EVENT if out.event_accepted else SOURCE_TRACK

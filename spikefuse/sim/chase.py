@@ -104,6 +104,8 @@ class ChaseConfig:
             :func:`~spikefuse.snn.defaults.snn_found` (enough layer-3 spikes, concentrated in
             one window on both axes), which rejects noise and cancelled background; ``False``:
             the filter's own ``found`` (any layer-3 spike).
+        snn_reacquire: the tracker modes steer on the global SNN output while the tracker has
+            no track and Algorithm 2 would show the SNN (the timeline's ``snn_reacquire``).
         follow_rotation: the fusion moves the CNN's positions (and its held anchor) with the
             predator's rotation since the frame was captured, from the gyro
             (:class:`~spikefuse.fusion.FusionTimeline`'s ``intrinsics``); the CNN-only stream
@@ -131,6 +133,7 @@ class ChaseConfig:
     readout: ReadoutConfig = field(default_factory=ReadoutConfig)
     readout_applies: bool = True
     snn_found_rule: bool = True
+    snn_reacquire: bool = False
     follow_rotation: bool = True
     seed: int = 0
 
@@ -283,7 +286,8 @@ class ChaseController:
             intrinsics=intrinsics if config.follow_rotation or config.mode in TRACKER_MODES
             else None,
             tracker=config.tracker if config.mode in TRACKER_MODES else None,
-            readout=config.resolved_readout(), apply_readout=config.readout_applies)
+            readout=config.resolved_readout(), apply_readout=config.readout_applies,
+            snn_reacquire=config.snn_reacquire)
         self.rng = np.random.default_rng(config.seed)
         self.last_tick_us: int | None = None
         self.commands: list[tuple[int, VelocityCommand, bool]] = []  # (t, command, searching)

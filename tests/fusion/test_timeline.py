@@ -322,3 +322,27 @@ def test_the_tracker_waits_for_frames_after_the_epoch_and_needs_history_for_the_
         run_timeline(ends, np.zeros(n, bool), np.zeros((n, 2)), frames, lambda i: HIT,
                      cnn_latency_us=36000, omega_cam_rad_s=np.zeros((n, 3)), intrinsics=intr,
                      tracker=TrackerConfig(history_us=20000))
+
+
+def test_without_a_track_the_snn_may_find_the_target():
+    from spikefuse.events.recording import CameraIntrinsics
+    from spikefuse.fusion.kalman import TrackerConfig
+    from spikefuse.fusion.tracker import SOURCE_SNN
+
+    intr = CameraIntrinsics(200.0, 200.0, 160.0, 120.0, 320, 240)
+    n = 20
+    ends = np.arange(1, n + 1) * 4000
+    common = dict(cnn_latency_us=50_000, schedule=CnnSchedule(mode="max_rate"), start_us=0,
+                  omega_cam_rad_s=np.zeros((n, 3)), intrinsics=intr, tracker=TrackerConfig())
+    args = (ends, np.ones(n, bool), np.tile([80.0, 60.0], (n, 1)), np.arange(0, 80_000, 33_333),
+            lambda i: HIT)
+    quiet = run_timeline(*args, **common).streams["fused"].arrays()
+    tl = FusionTimeline(FrameTimes(tuple(int(v) for v in args[3])), args[4], 50_000,
+                        schedule=CnnSchedule(mode="max_rate"), start_us=0, intrinsics=intr,
+                        tracker=TrackerConfig(), snn_reacquire=True)
+    outs = [tl.step(int(e), True, (80.0, 60.0), (0.0, 0.0, 0.0)).fused for e in ends]
+    # before the first CNN result (50 ms) only the SNN can claim the target
+    assert not quiet["found"][:12].any()
+    early = [o for o, e in zip(outs, ends, strict=True) if e < 50_000]
+    assert any(o.found and o.source == SOURCE_SNN for o in early)
+    assert all(o.source != SOURCE_SNN for o, e in zip(outs, ends, strict=True) if e > 60_000)
