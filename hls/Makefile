@@ -24,7 +24,7 @@ CXXFLAGS ?= -std=c++17 -O2 -Wall -Wextra -Wno-unknown-pragmas -Wno-unused-label 
 VECTORS ?= $(sort $(wildcard $(GEN)/golden_*.txt))
 
 SOURCES := src/spikefuse_filter.cpp src/spikefuse_fusion.cpp tb/tb_spikefuse.cpp
-HEADERS := src/spikefuse.h src/sf_encode.h $(GEN)/sf_params.h
+HEADERS := src/spikefuse.h src/sf_encode.h $(GEN)/sf_params.h tb/tb_tokens.h
 
 .PHONY: build csim vectors build-tracker csim-tracker clean
 
@@ -50,7 +50,7 @@ TRACKER_PYTHON := ../spikefuse/fusion/kalman.py ../spikefuse/fusion/motion.py \
 
 build-tracker: $(TRACKER_BUILD)/tb_tracker
 
-$(TRACKER_BUILD)/tb_tracker: $(TRACKER_SOURCES) src/spikefuse_tracker.h
+$(TRACKER_BUILD)/tb_tracker: $(TRACKER_SOURCES) src/spikefuse_tracker.h tb/tb_tokens.h
 	@mkdir -p $(TRACKER_BUILD)
 	$(CXX) $(CXXFLAGS) -Isrc $(TRACKER_SOURCES) -o $@
 
