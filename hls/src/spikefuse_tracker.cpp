@@ -652,9 +652,9 @@ int tracker_step(sf_tracker_state_t *state, int64_t t_us, const sf_ego_t *ego,
         e->t_us = t;
         e->ego = *ego;
         e->n_cnn = 0;
-        /* events_when "cnn_missing": offered only after a CNN miss; else kept out of the
-         * history (and so of replays) */
-        if (config->events_cnn_missing && state->misses == 0)
+        /* events_when "never", or "cnn_missing" without a CNN miss: the event is not offered
+         * and stays out of the history (and so of replays) */
+        if (config->events_when == 2 || (config->events_when == 1 && state->misses == 0))
             event = nullptr;
         e->has_event = event != nullptr;
         if (event != nullptr) {

@@ -51,7 +51,7 @@ typedef struct {
     double event_noise_box_frac;
     double gate_chi2;       /* CNN detections */
     double event_gate_chi2; /* event measurements */
-    int32_t events_cnn_missing; /* events_when: 0 "always", 1 "cnn_missing" */
+    int32_t events_when; /* 0 "always", 1 "cnn_missing", 2 "never" */
     int32_t reacquire_after;
     int32_t max_misses;
     int64_t max_coast_us;

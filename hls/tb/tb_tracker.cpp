@@ -112,7 +112,7 @@ void run_tracker(Tokens &t, Report &rep) {
         cfg.event_noise_box_frac = t.real();
         cfg.gate_chi2 = t.real();
         cfg.event_gate_chi2 = t.real();
-        cfg.events_cnn_missing = (int32_t)t.integer();
+        cfg.events_when = (int32_t)t.integer();
         cfg.reacquire_after = (int32_t)t.integer();
         cfg.max_misses = (int32_t)t.integer();
         cfg.max_coast_us = t.integer();
@@ -272,7 +272,7 @@ sf_tracker_config_t default_config() {
     c.event_noise_box_frac = 0.25;
     c.gate_chi2 = 9.21;
     c.event_gate_chi2 = 9.21;
-    c.events_cnn_missing = 0;
+    c.events_when = 0;
     c.reacquire_after = 2;
     c.max_misses = 4;
     c.max_coast_us = 1000000;

@@ -22,7 +22,8 @@ Format (``spikefuse-golden-tracker 1``), whitespace-separated tokens, floats as 
     camera fx fy cx cy
     config imm cv_accel_psd ca_jerk_psd mode_sojourn_s init_velocity_std_px_s
            init_accel_std_px_s2 cnn_noise_floor_px cnn_noise_box_frac event_noise_floor_px
-           event_noise_box_frac gate_chi2 event_gate_chi2 events_cnn_missing
+           event_noise_box_frac gate_chi2 event_gate_chi2 events_when (0 always,
+           1 cnn_missing, 2 never)
            reacquire_after max_misses max_coast_us
            max_position_std_px history_us default_box_px            (one line)
     step t_us n_cnn has_event
@@ -51,6 +52,7 @@ from typing import NamedTuple
 import numpy as np
 
 from spikefuse.fusion.kalman import (
+    EVENTS_WHEN,
     EgoMotion,
     Measurement,
     TrackerConfig,
@@ -318,7 +320,7 @@ def _config_line(c: TrackerConfig) -> str:
         _hex(c.mode_sojourn_s), _hex(c.init_velocity_std_px_s), _hex(c.init_accel_std_px_s2),
         _hex(c.cnn_noise_floor_px), _hex(c.cnn_noise_box_frac), _hex(c.event_noise_floor_px),
         _hex(c.event_noise_box_frac), _hex(c.gate_chi2), _hex(c.event_gate_chi2),
-        str(int(c.events_when == "cnn_missing")), str(int(c.reacquire_after)),
+        str(EVENTS_WHEN.index(c.events_when)), str(int(c.reacquire_after)),
         str(int(c.max_misses)), str(int(c.max_coast_us)), _hex(c.max_position_std_px),
         str(int(c.history_us)), _hex(c.default_box_px)])
 

@@ -36,10 +36,11 @@ relative to a camera that does not turn.
   estimate times the readout's 4 epochs: each readout shares its events with the 3 before it,
   so successive readouts' errors are not independent and one readout carries about a quarter
   of what an independent one would.
-- **Where events are used.** By default (``events_when="cnn_missing"``, a gate of
-  ``event_gate_chi2`` = 4) event measurements are offered only while the CNN's latest run
-  found nothing: on the simulated chases a local readout is less accurate than the tracker's
-  prediction from CNN results alone, so the events carry the track only where the CNN cannot
+- **Where events are used.** ``events_when`` says when event measurements are offered: always,
+  only while the CNN's latest run found nothing (``"cnn_missing"``, with a gate of
+  ``event_gate_chi2`` = 4), or never. The default is never: on the simulated chase protocol a
+  local readout is less accurate than the tracker's prediction from CNN results alone, and the
+  events made tracking worse in both forests at every CNN latency measured, with either rule
   (``docs/results.md``).
 
 :func:`tracker_step` is the pure step; :class:`TargetTracker` only holds the config and state.
@@ -60,7 +61,7 @@ import numpy as np
 from spikefuse.fusion.motion import Camera, as_camera, motion_field, rotational_flow_jacobian
 from spikefuse.fusion.tracker import CnnResult, is_real_number
 
-EVENTS_WHEN = ("always", "cnn_missing")
+EVENTS_WHEN = ("always", "cnn_missing", "never")
 STATE_DIM = 6
 N_MODELS = 2
 _H = np.zeros((2, STATE_DIM))
@@ -85,11 +86,13 @@ class TrackerConfig:
         gate_chi2: the gate on a CNN detection's normalised innovation (2 degrees of freedom;
             9.21 is the 99 % point).
         event_gate_chi2: the gate on an event measurement's normalised innovation.
-        events_when: when event measurements are offered to the tracker: ``"always"``, or
+        events_when: when event measurements are offered to the tracker: ``"always"``;
             ``"cnn_missing"``: only while the CNN's latest run found nothing (the target hidden
-            or lost to the detector), so the events carry the track where the CNN cannot. The
+            or lost to the detector), so the events carry the track where the CNN cannot (the
             rule reads the runs handed over before the step: a step that hands over a new run
-            decides on the one before it.
+            decides on the one before it); ``"never"`` (the default): the tracker runs on the
+            CNN alone. On the chase protocol the events made tracking worse in both forests at
+            63, 118 and 200 ms, with either rule (``docs/results.md``).
         reacquire_after: CNN detections outside the gate in a row that restart the track.
         max_misses: CNN runs in a row without a detection that end the track.
         max_coast_us: the longest time without an accepted CNN detection, µs.
@@ -115,7 +118,7 @@ class TrackerConfig:
     event_noise_box_frac: float = 1.52
     gate_chi2: float = 9.21
     event_gate_chi2: float = 4.0
-    events_when: str = "cnn_missing"
+    events_when: str = "never"
     reacquire_after: int = 1
     max_misses: int = 8
     max_coast_us: int = 1_000_000
@@ -589,7 +592,8 @@ def _advance(state: TrackState, t_us: int, ego: EgoMotion, camera: Camera,
                          f"{last_t} µs")
     est = state.estimate
     ok = False
-    if config.events_when == "cnn_missing" and state.misses == 0:
+    if config.events_when == "never" or (config.events_when == "cnn_missing"
+                                         and state.misses == 0):
         event = None  # not offered: it stays out of the history, and of replays
     if est is not None:
         est = predict(est, (t_us - last_t) * 1e-6, ego, camera, config)

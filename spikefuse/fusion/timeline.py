@@ -402,7 +402,8 @@ class FusionTimeline:
         self._track_pending = [r for r in ready if r.frame_t_us > e]
         measurement = None
         cfg = self.target.config
-        offered = cfg.events_when == "always" or self.target.state.misses > 0
+        offered = cfg.events_when == "always" or (cfg.events_when == "cnn_missing"
+                                                   and self.target.state.misses > 0)
         if self._events is not None:
             self._events.add(events if events is not None else empty_events(), e, omega_cam_rad_s)
             # (a readout the tracker would not be offered is not computed, but for the log)

@@ -231,6 +231,8 @@ def test_events_only_while_the_cnn_misses_and_in_their_own_gate():
             25: Measurement(25 * DT, (101.5, 100.5), 3.0, "event")}
     res = [detection(0, (100.0, 100.0)), detection(10 * DT, (101.0, 100.0)),
            CnnResult(20 * DT, 20 * DT, False)]
+    _, outs = run(res, 30, TrackerConfig(events_when="never"), events=near)
+    assert not any(o.event_accepted for o in outs)  # the default: the CNN alone
     _, outs = run(res, 30, TrackerConfig(events_when="cnn_missing"), events=near)
     assert not outs[14].event_accepted  # the CNN's last run found the target
     assert outs[24].event_accepted  # after its miss the events carry the track
