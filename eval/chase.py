@@ -16,8 +16,8 @@ shorter / equal, sign test),
 trajectory and seed) and ``accuracy_latency.png`` (Fig. 7-like, every run) are written.
 ``--jobs`` runs chases in parallel processes (each with one torch thread). The CNN is the
 shipped detector alone (``--verifier none``, the default here): with its verifier, trained on
-real videos, the CNN-only chases kept the prey in view less in the dense forest (README); it
-finds a drone at a top score ≥ 0.4 (``--score-threshold``;
+real videos, the CNN-only chases kept the prey in view less in the dense forest
+(docs/results.md); it finds a drone at a top score ≥ 0.4 (``--score-threshold``;
 :data:`~spikefuse.sim.chase_protocol.CHASE_SCORE_THRESHOLD`, chosen on other seeds' frames).
 The CNN's latency is the protocol's, 118 ms given
 (:data:`~spikefuse.sim.chase_protocol.PROTOCOL_CNN_LATENCY_MS`), unless ``--cnn-latency-ms``

@@ -75,7 +75,7 @@ class FusionConfig:
             both radii. Measured with ``configs/dse/fusion_videos.yaml`` (8 held-out real drone
             videos, static camera, shipped detector, SNN radius 40 px, 2026-12-17): 122 and
             40 px within 0.2–1.7 points of each other, neither better at every CNN latency
-            (README). Where the SNN is less accurate
+            (docs/results.md). Where the SNN is less accurate
             than the metric's radius, a radius below it is better: on a 3 s simulated
             sparse-forest sequence at 320×240 (default filter: 4 % of SNN outputs within
             50 px) with an exact CNN at 63 ms, fused accuracy 0.97 at 40 px and 0.06 at

@@ -93,7 +93,7 @@ class ChaseConfig:
             :class:`~spikefuse.fusion.FusionConfig`) and the SNN-trust check on (the SNN
             steers only while at least 2 of the last 4 CNN detections agreed with it: the
             dense-forest SNN is rarely right, and without the check its outputs lost the prey;
-            README).
+            docs/results.md).
         tracker: the target tracker's settings (the tracker modes).
         readout: the local event readout's settings (``fused``; ``falanga`` uses them with
             ``kind="falanga"``).
@@ -110,7 +110,7 @@ class ChaseConfig:
             predator's rotation since the frame was captured, from the gyro
             (:class:`~spikefuse.fusion.FusionTimeline`'s ``intrinsics``); the CNN-only stream
             stays as the detector gave it. On by default: in the chase protocol the fused
-            chases kept the prey in view longer with it in both forests (README).
+            chases kept the prey in view longer with it in both forests (docs/results.md).
         seed: seed of the velocity noise.
     """
 

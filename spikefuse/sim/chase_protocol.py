@@ -33,7 +33,7 @@ PROTOCOL_SEEDS = (0, 1, 2)
 """The protocol's seeds (three per cell, as the paper's)."""
 
 PROTOCOL_SECONDS = 4.0
-"""The length of each chase, s (every protocol figure in the README is for 4 s chases)."""
+"""The length of each chase, s (every protocol figure in docs/results.md is for 4 s chases)."""
 
 CHASE_SCORE_THRESHOLD = 0.4
 """The detector's score threshold in the chase (``eval/chase.py`` and ``spikefuse demo``).
@@ -42,7 +42,7 @@ The shipped detector's scores on simulated frames run lower than on the real vid
 tuned on: over every frame of 16 CNN-only chases on seeds 10 and 11 (both forests, four
 trajectories, 544 frames) the threshold with the highest F1 (hit: the prey visible, top score
 ≥ t, box centre within 50 px) was 0.40 (F1 0.875 against 0.821 at 0.50), and a confirmation on
-seeds 6–8, run before the change, kept it (README, "The detector's score threshold").
+seeds 6–8, run before the change, kept it (docs/results.md, "Earlier figures").
 :data:`spikefuse.detect.infer.DEFAULT_SCORE_THRESHOLD` (0.5) stays the detector's own default:
 it sets the real-video figures.
 """
@@ -56,7 +56,7 @@ still lost the chase at it (dense forest, in view 0.715 fused against 0.916 CNN-
 given rather than measured at every run because the simulated predator's CNN does not run on
 the machine running the simulation, and because a host measurement moves the result: on that
 host it varied from 90 to 142 ms between runs, and the fusion's lead over CNN-only depends on
-it (at 63 and 96 ms CNN-only keeps the prey in view as long; README, "latency sweep").
+it (at 63 and 96 ms CNN-only keeps the prey in view as long; docs/results.md, "Earlier figures").
 ``--cnn-latency-ms measured`` times the detector on the host instead
 (:func:`measure_chase_cnn_latency_ms`).
 """

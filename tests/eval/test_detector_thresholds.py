@@ -1,5 +1,5 @@
 """eval/detector_thresholds.py: the metrics (hand-computed) and the shipped detector with its
-verifier on held-out real videos (a regression floor under the README's figures)."""
+verifier on held-out real videos (a regression floor under docs/results.md's figures)."""
 
 from __future__ import annotations
 
@@ -65,7 +65,7 @@ def test_shipped_detector_and_verifier_on_held_out_videos(thresholds_script, dro
     # measured 2026-12-18 at this stride (51 drone, 76 negative frames): verified by the
     # shipped ensemble with the combined score's w = 0.3, 0.882 centre, 0.053 false drones
     # (w = 0.5: 0.863 / 0.053; its first member alone: 0.863 / 0.079); detector alone
-    # 0.647 / 0.539 (README: every 30th frame)
+    # 0.647 / 0.539 (docs/results.md: every 30th frame)
     assert verified["centre_called"] >= 0.84
     assert verified["false_drone"] <= 0.08
     assert verified["false_drone"] < alone["false_drone"] - 0.3
