@@ -582,8 +582,8 @@ def _alive(est: Gaussians, state: TrackState, t_us: int, config: TrackerConfig) 
 
 
 def _advance(state: TrackState, t_us: int, ego: EgoMotion, camera: Camera,
-             config: TrackerConfig, event: Measurement | None) -> tuple[TrackState, bool]:
-    """Adds the step at ``t_us`` to the history: the prediction, then the gated event."""
+             config: TrackerConfig) -> TrackState:
+    """Adds the step at ``t_us`` to the history with the predicted estimate (no event yet)."""
     if state.t_us is None:
         state = initial_state(t_us - 1)
     last_t = state.history[-1].t_us
@@ -591,72 +591,74 @@ def _advance(state: TrackState, t_us: int, ego: EgoMotion, camera: Camera,
         raise ValueError(f"tracker steps must move forward in time; got {t_us} µs after "
                          f"{last_t} µs")
     est = state.estimate
-    ok = False
-    if config.events_when == "never" or (config.events_when == "cnn_missing"
-                                         and state.misses == 0):
-        event = None  # not offered: it stays out of the history, and of replays
     if est is not None:
         est = predict(est, (t_us - last_t) * 1e-6, ego, camera, config)
-        if event is not None:
-            est, ok = _gated_update(est, event, config)
-    entry = HistoryEntry(int(t_us), ego, est, (), event, ok)
-    return replace(state, estimate=est, t_us=int(t_us), history=state.history + (entry,)), ok
+    entry = HistoryEntry(int(t_us), ego, est, (), None, False)
+    return replace(state, estimate=est, t_us=int(t_us), history=state.history + (entry,))
 
 
-def tracker_prediction(state: TrackState, t_us: int, ego: EgoMotion, camera: Camera,
-                       config: TrackerConfig, cnn_results: Sequence[CnnResult] = ()
-                       ) -> tuple[np.ndarray, np.ndarray] | None:
-    """Where the track will be at ``t_us`` before this step's event measurement: the combined
-    position ``(2,)`` px and its covariance ``(2, 2)`` px², or ``None`` without a track (what
-    an event readout's window is built from).
+class PreparedStep(NamedTuple):
+    """A step of the tracker before its event measurement (:func:`tracker_prepare`).
+
+    Attributes:
+        state: the state with the step in its history: predicted to the step's time, the CNN
+            results handed over applied as of their frames.
+        accepted: CNN detections accepted.
+        stale: CNN results dropped as older than the history.
+        offers_events: an event measurement at this step is offered to the tracker
+            (``events_when``, read on the CNN runs handed over before the step).
+    """
+
+    state: TrackState
+    accepted: int
+    stale: int
+    offers_events: bool
+
+
+def tracker_prepare(state: TrackState, t_us: int, ego: EgoMotion, camera: Camera,
+                    config: TrackerConfig, cnn_results: Sequence[CnnResult] = ()
+                    ) -> PreparedStep:
+    """The first half of :func:`tracker_step`: the step joins the history (the estimate
+    predicted to ``t_us`` with ``ego``), then the CNN results handed over now are applied as of
+    their frames' capture, replaying the history since.
 
     Args: as :func:`tracker_step`'s, without the event measurement.
-    """
-    state, _ = _advance(state, int(t_us), ego, camera, config, None)
-    state, _, _ = apply_cnn_results(state, cnn_results, camera, config)
-    if state.estimate is None:
-        return None
-    x, p = combine(state.estimate)
-    return x[0:2].copy(), p[0:2, 0:2].copy()
-
-
-def tracker_step(state: TrackState, t_us: int, ego: EgoMotion, camera: Camera,
-                 config: TrackerConfig, cnn_results: Sequence[CnnResult] = (),
-                 event: Measurement | None = None) -> tuple[TrackState, TrackOutput]:
-    """One step of the tracker, at ``t_us``.
-
-    In order: the step joins the history (the estimate predicted to ``t_us`` with ``ego``, the
-    camera's motion since the last step, then the event measurement, taken at ``t_us``, if it
-    lies inside the gate); the CNN results handed over now are applied as of their frames'
-    capture, replaying the history since (so the event measurement is gated again); the
-    history loses what is older than ``history_us``; a track that can no longer be trusted
-    ends (module notes).
-
-    Args:
-        state: the state after the previous step (:func:`initial_state`, or ``TrackState()``:
-            the history then starts 1 µs before the first step).
-        t_us: this step's time, µs (strictly after the previous step's).
-        ego: the camera's motion over the interval ending at ``t_us``.
-        camera: the intrinsics.
-        config: the settings.
-        cnn_results: CNN results that became available since the previous step, in order.
-        event: an event measurement at ``t_us`` (``None``: none).
-
-    Returns:
-        ``(new_state, output)``.
 
     Raises:
-        ValueError: when ``t_us`` is not after the previous step.
+        ValueError: when ``t_us`` is not after the previous step, the gyro is not finite, or a
+            result's frame comes after the step.
     """
-    t = int(t_us)
+    if not all(math.isfinite(float(v)) for v in ego.omega_rad_s):
+        raise ValueError(f"the angular velocity must be finite rad/s; got {ego.omega_rad_s!r}")
+    offers = config.events_when == "always" or (config.events_when == "cnn_missing"
+                                                 and state.misses > 0)
+    state = _advance(state, int(t_us), ego, camera, config)
+    state, accepted, stale = apply_cnn_results(state, cnn_results, camera, config)
+    return PreparedStep(state, accepted, stale, offers)
+
+
+def tracker_finish(prepared: PreparedStep, config: TrackerConfig,
+                   event: Measurement | None = None) -> tuple[TrackState, TrackOutput]:
+    """The second half of :func:`tracker_step`: the event measurement (when offered, taken at
+    the step's time) is applied if it lies inside its gate and kept in the history for later
+    replays; the history loses what is older than ``history_us``; a track that can no longer
+    be trusted ends.
+
+    Raises:
+        ValueError: for an event measurement without source ``"event"``, a finite position
+            and ``sigma_px`` > 0.
+    """
     if event is not None and not (event.source == "event" and event.sigma_px > 0 and
                                   all(math.isfinite(float(v)) for v in event.position)):
         raise ValueError(f"the event measurement must have source 'event', a finite position "
                          f"and sigma_px > 0; got {event!r}")
-    if not all(math.isfinite(float(v)) for v in ego.omega_rad_s):
-        raise ValueError(f"the angular velocity must be finite rad/s; got {ego.omega_rad_s!r}")
-    state, _ = _advance(state, t, ego, camera, config, event)
-    state, accepted, stale = apply_cnn_results(state, cnn_results, camera, config)
+    state, accepted, stale, offers = prepared
+    t = state.history[-1].t_us
+    if event is not None and offers:  # not offered: it stays out of the history, and replays
+        last = state.history[-1]
+        est, used = _gated_update(last.estimate, event, config)
+        state = replace(state, estimate=est, history=state.history[:-1] + (
+            last._replace(estimate=est, event=event, event_used=used),))
     cutoff = t - config.history_us
     hist = state.history
     k = 0
@@ -681,6 +683,48 @@ def tracker_step(state: TrackState, t_us: int, ego: EgoMotion, camera: Camera,
                               int(data_t))
 
 
+def tracker_prediction(prepared: PreparedStep) -> tuple[np.ndarray, np.ndarray] | None:
+    """Where the track is at a prepared step, before its event measurement: the combined
+    position ``(2,)`` px and its covariance ``(2, 2)`` px², or ``None`` without a track (what
+    an event readout's window is built from)."""
+    if prepared.state.estimate is None:
+        return None
+    x, p = combine(prepared.state.estimate)
+    return x[0:2].copy(), p[0:2, 0:2].copy()
+
+
+def tracker_step(state: TrackState, t_us: int, ego: EgoMotion, camera: Camera,
+                 config: TrackerConfig, cnn_results: Sequence[CnnResult] = (),
+                 event: Measurement | None = None) -> tuple[TrackState, TrackOutput]:
+    """One step of the tracker, at ``t_us``: :func:`tracker_prepare`, then
+    :func:`tracker_finish`.
+
+    In order: the step joins the history (the estimate predicted to ``t_us`` with ``ego``, the
+    camera's motion since the last step); the CNN results handed over now are applied as of
+    their frames' capture, replaying the history since; the event measurement, taken at
+    ``t_us``, is applied if it is offered and lies inside its gate; the history loses what is
+    older than ``history_us``; a track that can no longer be trusted ends (module notes).
+
+    Args:
+        state: the state after the previous step (:func:`initial_state`, or ``TrackState()``:
+            the history then starts 1 µs before the first step).
+        t_us: this step's time, µs (strictly after the previous step's).
+        ego: the camera's motion over the interval ending at ``t_us``.
+        camera: the intrinsics.
+        config: the settings.
+        cnn_results: CNN results that became available since the previous step, in order.
+        event: an event measurement at ``t_us`` (``None``: none).
+
+    Returns:
+        ``(new_state, output)``.
+
+    Raises:
+        ValueError: when ``t_us`` is not after the previous step, or for a bad input.
+    """
+    prepared = tracker_prepare(state, int(t_us), ego, camera, config, cnn_results)
+    return tracker_finish(prepared, config, event)
+
+
 @dataclass
 class TargetTracker:
     """The tracker with its state: call :meth:`step` once per SNN epoch.
@@ -701,10 +745,16 @@ class TargetTracker:
         self.camera = as_camera(self.camera)
         self.state = initial_state(self.start_us)
 
-    def prediction(self, t_us: int, ego: EgoMotion, cnn_results: Sequence[CnnResult] = ()
-                   ) -> tuple[np.ndarray, np.ndarray] | None:
-        """:func:`tracker_prediction` from the current state."""
-        return tracker_prediction(self.state, t_us, ego, self.camera, self.config, cnn_results)
+    def prepare(self, t_us: int, ego: EgoMotion, cnn_results: Sequence[CnnResult] = ()
+                ) -> PreparedStep:
+        """:func:`tracker_prepare` from the current state (the state is kept until
+        :meth:`finish`)."""
+        return tracker_prepare(self.state, t_us, ego, self.camera, self.config, cnn_results)
+
+    def finish(self, prepared: PreparedStep, event: Measurement | None = None) -> TrackOutput:
+        """:func:`tracker_finish`; keeps the new state and returns the output."""
+        self.state, out = tracker_finish(prepared, self.config, event)
+        return out
 
     def step(self, t_us: int, ego: EgoMotion, cnn_results: Sequence[CnnResult] = (),
              event: Measurement | None = None) -> TrackOutput:
@@ -716,5 +766,6 @@ class TargetTracker:
 
 __all__ = ["EgoMotion", "Gaussians", "HistoryEntry", "Measurement", "TargetTracker",
            "TrackOutput", "TrackState", "TrackerConfig", "apply_cnn_results", "combine",
-           "initial_state", "innovation", "new_track", "position_std_px", "predict",
-           "tracker_prediction", "tracker_step", "update"]
+           "PreparedStep", "initial_state", "innovation", "new_track", "position_std_px",
+           "predict", "tracker_finish", "tracker_prediction", "tracker_prepare", "tracker_step",
+           "update"]

@@ -45,7 +45,13 @@ import numpy as np
 
 from spikefuse.events.types import DEFAULT_EPOCH_US, empty_events
 from spikefuse.fusion.ego import RotationHistory, as_angular_velocity, rotate_pixel
-from spikefuse.fusion.kalman import EgoMotion, Measurement, TargetTracker, TrackerConfig
+from spikefuse.fusion.kalman import (
+    EgoMotion,
+    Measurement,
+    TargetTracker,
+    TrackerConfig,
+    tracker_prediction,
+)
 from spikefuse.fusion.motion import as_camera
 from spikefuse.fusion.readout import (
     EventBuffer,
@@ -400,18 +406,16 @@ class FusionTimeline:
         ready = self._track_pending + list(results)
         results = tuple(r for r in ready if r.frame_t_us <= e)
         self._track_pending = [r for r in ready if r.frame_t_us > e]
+        prepared = self.target.prepare(e, ego, results)
         measurement = None
-        cfg = self.target.config
-        offered = cfg.events_when == "always" or (cfg.events_when == "cnn_missing"
-                                                   and self.target.state.misses > 0)
         if self._events is not None:
             self._events.add(events if events is not None else empty_events(), e, omega_cam_rad_s)
-            # (a readout the tracker would not be offered is not computed, but for the log)
-            pred = self.target.prediction(e, ego, results) \
-                if offered or not self.apply_readout else None
+            # (a readout the tracker is not offered is not computed, but for the log)
+            pred = tracker_prediction(prepared) \
+                if prepared.offers_events or not self.apply_readout else None
             if pred is not None:
-                st = self.target.state
-                box = st.box_px if st.box_px > 0 else self.target.config.default_box_px
+                box = prepared.state.box_px if prepared.state.box_px > 0 \
+                    else self.target.config.default_box_px
                 half = window_half_size_px(pred[1], self.readout)
                 found = readout_function(self.readout.kind)(
                     self._events, self.target.camera, (float(pred[0][0]), float(pred[0][1])),
@@ -419,11 +423,10 @@ class FusionTimeline:
                 if found is not None:
                     self.readout_log.append((e, found.position, found.strength,
                                              (float(pred[0][0]), float(pred[0][1])), half, box))
-                    measurement = Measurement(e, found.position,
-                                              self.target.config.noise_px("event", box), "event")
-                    if not self.apply_readout:
-                        measurement = None
-        out = self.target.step(e, ego, results, measurement)
+                    if self.apply_readout:
+                        measurement = Measurement(
+                            e, found.position, self.target.config.noise_px("event", box), "event")
+        out = self.target.finish(prepared, measurement)
         self.tracker_stale += out.stale_cnn
         nan = (float("nan"), float("nan"))
         if not out.found:
