@@ -12,7 +12,8 @@
    same start once per steering mode (``--modes``, default ``cnn``: the CNN alone, the last
    detection held; ``cnn-track``: the CNN with the latency-aware target tracker, the strong
    baseline; ``alg2``: Algorithm 2, the SNN every epoch and the CNN on the adaptive schedule
-   with the on-demand trigger; ``fused``: the tracker with the local event readout) — in
+   with the on-demand trigger; ``fused``: the tracker with the local event readout where it
+   helps; ``falanga``: the tracker with Falanga et al.'s readout after CNN misses) — in
    ``--jobs`` processes. The simulator renders the frames and emulates the events and IMU as
    the predator moves. A single chase cannot show what the comparison is about (in most chases
    both modes keep the prey in view all the time), so the demo runs every cell rather than a
@@ -50,7 +51,7 @@ WORLDS = ("sparse-forest", "dense-forest")
 TRAJECTORIES = ("straight", "sinusoid", "zigzag", "escape")
 SEEDS = (0, 1, 2)
 CNN_LATENCY_MS = 118.0
-MODES = ("cnn", "cnn-track", "alg2", "fused")
+MODES = ("cnn", "cnn-track", "alg2", "fused", "falanga")
 CHOICES_MODES = ("fused", "cnn-track", "falanga", "alg2", "cnn", "snn")
 """The protocol's forests, trajectories, seeds, CNN latency (ms) and modes —
 ``spikefuse.sim.chase_protocol``'s, spelled here so the parser does not import the simulator;
@@ -58,7 +59,7 @@ a test checks they agree."""
 
 DEMO_SEEDS = (0,)
 """The seeds the demo flies by default: the protocol's first (its four modes × both forests ×
-four trajectories, 32 chases); ``--seeds 0 1 2`` is the whole protocol, as ``eval/chase.py``
+four trajectories, 40 chases); ``--seeds 0 1 2`` is the whole protocol, as ``eval/chase.py``
 runs it."""
 
 

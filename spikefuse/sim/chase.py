@@ -156,6 +156,16 @@ class ChaseConfig:
         if self.mode in ("cnn", *TRACKER_MODES) and self.cnn_latency_ms <= 0:
             raise ValueError(f"a {self.mode} chase needs cnn_latency_ms > 0")
 
+    def resolved_tracker(self) -> TrackerConfig | None:
+        """The tracker in use (the tracker modes), else ``None``. ``falanga`` is the event
+        baseline, so it offers its readouts even where ``tracker`` offers none
+        (``events_when="never"`` becomes ``"cnn_missing"``: after a CNN miss)."""
+        if self.mode not in TRACKER_MODES:
+            return None
+        if self.mode == "falanga" and self.tracker.events_when == "never":
+            return dataclasses.replace(self.tracker, events_when="cnn_missing")
+        return self.tracker
+
     def resolved_readout(self) -> ReadoutConfig | None:
         """The event readout in use: ``fused``'s, ``falanga``'s, or ``None``."""
         if self.mode == "fused":
@@ -285,7 +295,7 @@ class ChaseController:
             snn_latency_us=int(round(self.snn_latency_ms * 1000)),
             intrinsics=intrinsics if config.follow_rotation or config.mode in TRACKER_MODES
             else None,
-            tracker=config.tracker if config.mode in TRACKER_MODES else None,
+            tracker=config.resolved_tracker(),
             readout=config.resolved_readout(), apply_readout=config.readout_applies,
             snn_reacquire=config.snn_reacquire)
         self.rng = np.random.default_rng(config.seed)
@@ -392,6 +402,7 @@ class ChaseResult:
             (the latest claimed position of the steering stream available then, within
             ``hold_s``) from the prey's centre, px: NaN while the prey is not in view, ``inf``
             without an estimate, ``(N,)``.
+        maneuver_times_s: the prey's manoeuvre instants in the chase, s.
         maneuver_window: per ground-truth sample, within 0.3 s after a prey manoeuvre
             (:meth:`~spikefuse.sim.trajectories.PreyTrajectory.maneuver_times_s`), ``(N,)``.
         fused_latency_ms: the paper's fused latency: the total latency of every SNN epoch and
@@ -414,6 +425,7 @@ class ChaseResult:
     seconds: float
     steer_error_px: np.ndarray = field(default_factory=lambda: np.zeros(0))
     maneuver_window: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    maneuver_times_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def in_fov_fraction(self) -> float:
@@ -515,7 +527,7 @@ def score_chase(controller: ChaseController, recording: Recording, sim_config: A
         distance_t_s=np.asarray(truth.t_us) * 1e-6, distance_m=dist, predator_xy=pred_xy,
         prey_xy=prey_xy, cnn_runs=len(tl.cnn_runs),
         fused_latency_ms=fused_latency_us(total, n_out) / 1000.0, seconds=sim_config.seconds,
-        steer_error_px=steer, maneuver_window=window)
+        steer_error_px=steer, maneuver_window=window, maneuver_times_s=manoeuvres)
 
 
 def run_chase(sim_config: Any, chase: ChaseConfig, detect: Callable[[Any], Detection],

@@ -352,9 +352,10 @@ SUMMARY_COLUMNS = ("world", "mode", "runs", "in_view", "in_fov", "runs_in_view_9
 SUMMARY_MODE_ORDER = ("cnn", "cnn-track", "alg2", "falanga", "fused", "snn")
 """The order of the modes in the protocol's table (baselines first)."""
 
-PROTOCOL_MODES = ("cnn", "cnn-track", "alg2", "fused")
+PROTOCOL_MODES = ("cnn", "cnn-track", "alg2", "fused", "falanga")
 """The modes ``eval/chase.py`` and the demo fly by default: the paper's CNN-only, the strong
-baseline (CNN + tracker), Algorithm 2, and the tracker with events."""
+baseline (CNN + tracker), Algorithm 2, the tracker with events where they help, and the
+tracker with Falanga et al.'s event baseline in the same gate."""
 
 
 PAIRED_MODES = (("cnn-track", "fused"), ("cnn", "cnn-track"), ("cnn", "fused"),

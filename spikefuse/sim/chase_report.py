@@ -21,7 +21,8 @@ ROW_COLUMNS = ("world", "trajectory", "seed", "mode", "seconds", "in_view", "in_
                "tracking_accuracy", "throughput_hz", "median_latency_ms", "fused_latency_ms",
                "snn_accuracy", "cnn_accuracy", "fused_accuracy", "cnn_recall", "cnn_runs",
                "tracking_error_px", "tracking_error_p90_px", "maneuver_median_error_px",
-               "close_median_error_px", "tracking_accuracy_50px", "tracking_accuracy_20px")
+               "close_median_error_px", "tracking_accuracy_50px", "tracking_accuracy_20px",
+               "maneuver_times_s")
 """Columns of :func:`chase_row`."""
 
 
@@ -56,6 +57,7 @@ def chase_row(result: ChaseResult, **labels: Any) -> dict[str, Any]:
         "cnn_runs": result.cnn_runs,
     })
     row.update(steer_error_columns(result))
+    row["maneuver_times_s"] = " ".join(f"{t:.3f}" for t in result.maneuver_times_s)
     for k, v in labels.items():
         row.setdefault(k, v)
     return row

@@ -26,7 +26,7 @@ def test_tiny_protocol_runs_and_resumes(tmp_path, chase_script, capsys):
     assert chase_script.main(args) == 0
     with (tmp_path / "results.csv").open() as fh:
         rows = list(csv.DictReader(fh))
-    assert sorted(r["mode"] for r in rows) == ["alg2", "cnn", "cnn-track", "fused"]
+    assert sorted(r["mode"] for r in rows) == ["alg2", "cnn", "cnn-track", "falanga", "fused"]
     for r in rows:
         assert 0.0 <= float(r["in_view"]) <= 1.0
         assert int(r["cnn_runs"]) >= 1
@@ -52,16 +52,16 @@ def test_tiny_protocol_runs_and_resumes(tmp_path, chase_script, capsys):
     with pytest.raises(ValueError, match="no results.csv"):
         compare.main([str(tmp_path / "missing"), str(tmp_path)])
     assert chase_script.main(args) == 0
-    assert "0 chases to run (4 already" in capsys.readouterr().out
+    assert "0 chases to run (5 already" in capsys.readouterr().out
     with (tmp_path / "results.csv").open() as fh:
-        assert len(list(csv.DictReader(fh))) == 4
+        assert len(list(csv.DictReader(fh))) == 5
     # resuming into the folder with other settings would mix protocols: refused, nothing lost
     with pytest.raises(ValueError, match="hist_bin"):
         chase_script.main([*args, "--hist-bin", "4"])
     with pytest.raises(ValueError, match="miss_resets_suspicion"):
         chase_script.main([*args, "--miss-resets-suspicion"])
     with (tmp_path / "results.csv").open() as fh:
-        assert len(list(csv.DictReader(fh))) == 4
+        assert len(list(csv.DictReader(fh))) == 5
     # a folder from before the tracker, whose "fused" rows are Algorithm 2's, is refused
     settings_path = tmp_path / "settings.json"
     old = json.loads(settings_path.read_text())

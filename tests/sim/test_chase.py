@@ -165,3 +165,12 @@ def test_in_fov_holds_every_tick_the_prey_is_in_view(world, seed):
     row = chase_row(res)
     assert row["in_fov"] == res.in_fov_fraction
     assert row["cnn_recall"] == pytest.approx(res.reports["cnn"].score.recall, nan_ok=True)
+
+
+def test_the_falanga_baseline_offers_its_events_where_fused_offers_none():
+    from spikefuse.sim.chase import ChaseConfig
+
+    assert ChaseConfig(mode="fused").resolved_tracker().events_when == "never"
+    assert ChaseConfig(mode="falanga").resolved_tracker().events_when == "cnn_missing"
+    assert ChaseConfig(mode="falanga").resolved_readout().kind == "falanga"
+    assert ChaseConfig(mode="cnn").resolved_tracker() is None

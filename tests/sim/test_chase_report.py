@@ -50,3 +50,4 @@ def test_paired_in_view_refuses_two_modes_on_one_side():
     with pytest.raises(ValueError, match="twice"):
         paired_in_view(rows, rows[:1])
     assert paired_in_view(rows[:1], []) == []
+

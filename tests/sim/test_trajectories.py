@@ -134,3 +134,19 @@ def test_start_spread_varies_the_start_point_per_seed():
     a = build("zigzag", seed=4, start_spread_deg=0.0).velocity(T[:50])
     b = build("zigzag", seed=4, start_spread_deg=10.0).velocity(T[:50])
     np.testing.assert_array_equal(a, b)
+
+
+def test_maneuver_times_are_the_velocity_changes():
+    from spikefuse.sim.trajectories import PreyTrajectory, TrajectoryConfig
+
+    origin = np.zeros(3)
+    assert PreyTrajectory.build(TrajectoryConfig(kind="straight"), 0, origin) \
+        .maneuver_times_s(4.0).size == 0
+    sin = PreyTrajectory.build(TrajectoryConfig(kind="sinusoid", period_s=1.5), 0, origin)
+    np.testing.assert_allclose(sin.maneuver_times_s(2.0), [0.375, 1.125, 1.875])
+    zig = PreyTrajectory.build(TrajectoryConfig(kind="zigzag"), 3, origin)
+    times = zig.maneuver_times_s(4.0)
+    assert times.size >= 4 and np.all((times > 0) & (times <= 4.0))
+    for t in times:  # the velocity turns there
+        v0, v1 = zig.velocity(t - 1e-3), zig.velocity(t + 1e-3)
+        assert np.linalg.norm(v1 - v0) > 0.1
