@@ -217,22 +217,28 @@ class TrackState:
     """The tracker's state between steps.
 
     Attributes:
-        t_us: the time of the last step, µs (``None`` before the first).
-        estimate: the IMM estimate at ``t_us`` (``None``: no track).
         box_px: the last CNN box's size √(w·h), px.
         last_cnn_t_us: the frame time of the last accepted CNN detection, µs.
         misses: CNN runs in a row that found nothing.
         outside_gate: CNN detections in a row outside the gate.
-        history: the past steps, oldest first.
+        history: the past steps, oldest first; the last is the state's own step.
     """
 
-    t_us: int | None = None
-    estimate: Gaussians | None = None
     box_px: float = 0.0
     last_cnn_t_us: int = 0
     misses: int = 0
     outside_gate: int = 0
     history: tuple[HistoryEntry, ...] = ()
+
+    @property
+    def t_us(self) -> int | None:
+        """The time of the last step, µs (``None`` before the first)."""
+        return self.history[-1].t_us if self.history else None
+
+    @property
+    def estimate(self) -> Gaussians | None:
+        """The IMM estimate at :attr:`t_us` (``None``: no track)."""
+        return self.history[-1].estimate if self.history else None
 
     @property
     def active(self) -> bool:
@@ -526,8 +532,7 @@ def _apply_detection(state: TrackState, z: Measurement, camera: Camera,
             tail, _ = _replay(None, ts[j], with_z(hist[j + 1:], False), camera, config)
         hist = hist[:j + 1]
     hist = hist + tail
-    last = hist[-1]
-    return replace(state, estimate=last.estimate, t_us=last.t_us, history=tuple(hist),
+    return replace(state, history=tuple(hist),
                    last_cnn_t_us=max(state.last_cnn_t_us, z.t_us), misses=0,
                    outside_gate=0), "accepted"
 
@@ -571,7 +576,7 @@ def apply_cnn_results(state: TrackState, results: Sequence[CnnResult], camera: C
 def initial_state(start_us: int) -> TrackState:
     """A tracker with no track whose history starts at ``start_us`` (a CNN frame captured
     then or later can be applied)."""
-    return TrackState(t_us=int(start_us), history=(HistoryEntry(int(start_us), EgoMotion(),
+    return TrackState(history=(HistoryEntry(int(start_us), EgoMotion(),
                                                                 None, (), None),))
 
 
@@ -594,7 +599,7 @@ def _advance(state: TrackState, t_us: int, ego: EgoMotion, camera: Camera,
     if est is not None:
         est = predict(est, (t_us - last_t) * 1e-6, ego, camera, config)
     entry = HistoryEntry(int(t_us), ego, est, (), None, False)
-    return replace(state, estimate=est, t_us=int(t_us), history=state.history + (entry,))
+    return replace(state, history=state.history + (entry,))
 
 
 class PreparedStep(NamedTuple):
@@ -657,7 +662,7 @@ def tracker_finish(prepared: PreparedStep, config: TrackerConfig,
     if event is not None and offers:  # not offered: it stays out of the history, and replays
         last = state.history[-1]
         est, used = _gated_update(last.estimate, event, config)
-        state = replace(state, estimate=est, history=state.history[:-1] + (
+        state = replace(state, history=state.history[:-1] + (
             last._replace(estimate=est, event=event, event_used=used),))
     cutoff = t - config.history_us
     hist = state.history
@@ -668,7 +673,7 @@ def tracker_finish(prepared: PreparedStep, config: TrackerConfig,
     est = state.estimate
     if est is not None and not _alive(est, state, t, config):
         hist = state.history[:-1] + (state.history[-1]._replace(estimate=None),)
-        state = replace(state, estimate=None, misses=0, outside_gate=0, history=hist)
+        state = replace(state, misses=0, outside_gate=0, history=hist)
         est = None
     if est is None:
         nan = (float("nan"), float("nan"))
