@@ -19,6 +19,7 @@ from pathlib import Path
 
 from spikefuse.cli.inputs import finite_float
 from spikefuse.cli.outputs import check_output, mp4_writer, staged_outputs
+from spikefuse.snn.defaults import DEFAULT_FILTER_PRESET, FILTER_PRESETS
 
 HELP = "run the ego-motion filter, write per-epoch outputs (CSV, optional layer video)"
 
@@ -43,16 +44,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def add_filter_config_arguments(parser: argparse.ArgumentParser, config_flag: str = "--config"
                                 ) -> None:
     """The options :func:`build_config` reads (shared by ``filter`` and ``track``)."""
+    parser.add_argument("--preset", choices=FILTER_PRESETS, default=DEFAULT_FILTER_PRESET,
+                        help="filter settings to start from: 'rules' (run-length velocity "
+                             "table over 0.25-px bins, no depth inhibition, 'found' needs 4 "
+                             "layer-3 spikes concentrated in one spot; the default) or 'paper' "
+                             "(the paper's tables, 'found' on any layer-3 spike)")
     parser.add_argument(config_flag, dest="config", default=None,
-                        help="JSON file of FilterConfig fields (e.g. calibrated tables); the "
-                             "options below override it")
+                        help="JSON file of FilterConfig fields (e.g. calibrated tables) to use "
+                             "instead of the preset's; the options below override it")
     parser.add_argument("--epoch-ms", type=finite_float, default=None, help="epoch in ms (3.78)")
     parser.add_argument("--span", type=int, default=None, help="span neurons per DVS neuron (10)")
     parser.add_argument("--threshold", type=finite_float, default=None,
                         help="layer-2 threshold θ (0)")
-    parser.add_argument("--hist-bin", type=int, default=None, help="histogram bin in px (1)")
+    parser.add_argument("--hist-bin", type=int, default=None, help="histogram bin in px (10)")
     parser.add_argument("--min-activity", type=int, default=None,
-                        help="layer-3 spikes needed for 'found' (1)")
+                        help="layer-3 spikes needed for 'found' (rules: 4, paper: 1)")
     parser.add_argument("--polarity", choices=("both", "on", "off"), default=None,
                         help="events layer 1 counts (both)")
     parser.add_argument("--no-binarize", action="store_true",
@@ -125,9 +131,15 @@ def read_filter_json(path: str | Path) -> tuple[dict, tuple[list, list] | None]:
     return data, None
 
 
-def build_config(args: argparse.Namespace, sensor_size: tuple[int, int],
+def build_preset(args: argparse.Namespace, sensor_size: tuple[int, int],
                  base_fields: dict | None = None, kernels_ok: bool = False):
-    """The :class:`~spikefuse.snn.config.FilterConfig` from ``--config`` and the options.
+    """The filter settings and ``found`` rule from ``--preset``, ``--config`` and the options.
+
+    The starting fields are ``--config``'s, else ``base_fields``, else the preset's (with
+    ``--span`` and ``--threshold`` given to it, so its velocity table follows them); the other
+    options override them. ``--preset rules`` decides ``found`` by
+    :class:`~spikefuse.snn.defaults.FoundRule` (with the settings' ``min_activity``) whatever
+    the tables, ``--preset paper`` by the filter's own ``found``.
 
     Args:
         args: parsed options (:func:`add_filter_config_arguments`).
@@ -136,20 +148,36 @@ def build_config(args: argparse.Namespace, sensor_size: tuple[int, int],
             training checkpoint carries).
         kernels_ok: accept a learned filter file whose span kernels are not all ones (the
             exports carry kernels; the streaming filter has unit kernels).
+
+    Returns:
+        The :class:`~spikefuse.snn.defaults.FilterPreset`.
+
+    Raises:
+        ValueError: naming the option, on a setting out of range or a file that does not fit.
     """
     from spikefuse.snn.config import FilterConfig
+    from spikefuse.snn.defaults import FilterPreset, FoundRule, filter_preset
 
+    w, h = sensor_size
     fields: dict = dict(base_fields or {})
     if args.config is not None:
         fields, kernels = read_filter_json(args.config)
         if kernels is not None and not kernels_ok and any(
-                float(w) != 1.0 for w in kernels[0] + kernels[1]):
+                float(k) != 1.0 for k in kernels[0] + kernels[1]):
             raise ValueError(
                 f"--config {args.config} is a learned filter with span kernels that are not all "
                 "ones; this command runs unit kernels (FilterConfig) — export it with "
                 "export/to_onnx.py, to_hls.py or to_nir.py --config, or learn tables only "
                 "(configs/filter/tables-only.yaml)")
-    w, h = sensor_size
+    from_preset = args.config is None and not fields
+    file_has_table = args.config is not None and "velocity_table" in fields
+    if from_preset:
+        own = {k: v for k, v in (("span", args.span), ("threshold", args.threshold))
+               if v is not None}
+        if own.get("threshold", 0) < 0 and args.preset == "rules":
+            raise ValueError(f"--threshold must be ≥ 0 with --preset rules (its velocity table "
+                             f"is built for θ); got {args.threshold}")
+        fields = filter_preset(args.preset, w, h, **own).config.to_dict()
     if fields.get("width", w) != w or fields.get("height", h) != h:
         raise ValueError(f"--config is for a {fields.get('width')}×{fields.get('height')} "
                          f"sensor; the input is {w}×{h}")
@@ -165,11 +193,19 @@ def build_config(args: argparse.Namespace, sensor_size: tuple[int, int],
         value = getattr(args, opt)
         if value is not None:
             fields[name] = value
-    if args.span is not None and (args.config is None or "velocity_table" not in fields):
-        fields["velocity_table"] = None  # the default table follows the span
+    if args.span is not None and not from_preset and not file_has_table:
+        fields["velocity_table"] = None  # FilterConfig's default table follows the span
     if args.no_binarize:
         fields["binarize"] = False
-    return FilterConfig.from_dict(fields)
+    cfg = FilterConfig.from_dict(fields)
+    rule = FoundRule(min_activity=cfg.min_activity) if args.preset == "rules" else None
+    return FilterPreset(args.preset, cfg, rule)
+
+
+def build_config(args: argparse.Namespace, sensor_size: tuple[int, int],
+                 base_fields: dict | None = None, kernels_ok: bool = False):
+    """The :class:`~spikefuse.snn.config.FilterConfig` of :func:`build_preset`."""
+    return build_preset(args, sensor_size, base_fields, kernels_ok).config
 
 
 def run(args: argparse.Namespace) -> int:
@@ -193,7 +229,8 @@ def run(args: argparse.Namespace) -> int:
 
     kwargs = {} if args.sensor_size is None else {"sensor_size": tuple(args.sensor_size)}
     with open_recording(src, **kwargs) as rec:
-        cfg = build_config(args, rec.sensor_size)
+        preset = build_preset(args, rec.sensor_size)
+        cfg = preset.config
         filt = StreamingFilter(cfg, path=args.path, return_maps=video_path is not None)
         filt.warm_up()  # compile the kernels before timing (numba caches them on disk)
         note = apply_hfov(args, rec)
@@ -221,9 +258,10 @@ def run(args: argparse.Namespace) -> int:
                         res = filt.end_epoch(v_h, v_v, depth)
                         busy += time.perf_counter() - t0
                         n += 1
-                        n_found += bool(res.found)
+                        found = preset.found(res)
+                        n_found += found
                         table.writerow([ep.t_end_us, repr(float(res.position[0])),
-                                        repr(float(res.position[1])), int(bool(res.found)),
+                                        repr(float(res.position[1])), int(found),
                                         int(res.row_hist.sum()), repr(v_h), repr(v_v)])
                         if writer is not None:
                             frame = layers_panel(ep.events, res, cfg, ep.t_end_us)

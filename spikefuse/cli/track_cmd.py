@@ -27,7 +27,7 @@ from spikefuse.cli.filter_cmd import (
     add_filter_config_arguments,
     add_hfov_argument,
     apply_hfov,
-    build_config,
+    build_preset,
 )
 from spikefuse.cli.inputs import finite_float
 from spikefuse.cli.outputs import check_output, mp4_writer, staged_outputs
@@ -248,7 +248,8 @@ def run(args: argparse.Namespace) -> int:
     with _open_input(args) as rec:
         if rec.frames is None:
             raise ValueError(f"{src}: has no RGB frames for the CNN")
-        cfg = build_config(args, rec.sensor_size)
+        preset = build_preset(args, rec.sensor_size)
+        cfg = preset.config
         note = apply_hfov(args, rec)
         if note is not None:
             print(f"note: {note}")
@@ -271,7 +272,7 @@ def run(args: argparse.Namespace) -> int:
         else:
             latency_ms, how = float(args.cnn_latency_ms), "given"
         snn_lat = None if args.snn_latency_ms is None else int(round(args.snn_latency_ms * 1e3))
-        result = track_recording(rec, cfg, detector, int(round(latency_ms * 1000)), fusion,
+        result = track_recording(rec, preset, detector, int(round(latency_ms * 1000)), fusion,
                                  schedule, snn_lat, args.radius_px,
                                  follow_rotation=args.follow_rotation)
         with staged_outputs(out_path, video_path) as (tmp_csv, tmp_video):

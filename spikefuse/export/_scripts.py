@@ -109,8 +109,8 @@ def filter_from_args(args: argparse.Namespace):
         except RuntimeError as exc:
             raise ValueError(f"--state {args.state} does not fit a filter with these settings "
                              f"(span {cfg.span}, {len(cfg.velocity_table)}- and "
-                             f"{len(cfg.depth_table)}-entry tables): "
-                             f"{str(exc).splitlines()[-1].strip()}") from None
+                             f"{len(cfg.depth_table)}-entry tables; --preset "
+                             f"{args.preset}): {str(exc).splitlines()[-1].strip()}") from None
     elif kernels is not None:
         module = EgoMotionFilter(cfg, learnable=True, span_weights=kernels)
     else:

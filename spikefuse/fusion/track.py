@@ -29,6 +29,7 @@ from spikefuse.fusion.timeline import CnnSchedule, Detection, FusionTimeline, ru
 from spikefuse.fusion.tracker import FusionConfig, is_real_number, is_whole_number
 from spikefuse.metrics import StreamReport, report_stream
 from spikefuse.snn.config import FilterConfig
+from spikefuse.snn.defaults import FilterPreset
 from spikefuse.snn.streaming import StreamingFilter
 
 
@@ -49,18 +50,22 @@ class SnnRun:
     epoch_ms: np.ndarray
 
 
-def run_filter(recording: Recording, cfg: FilterConfig, max_epochs: int | None = None) -> SnnRun:
+def run_filter(recording: Recording, cfg: FilterConfig | FilterPreset,
+               max_epochs: int | None = None) -> SnnRun:
     """Runs the streaming filter over a recording, timing each epoch.
 
     Args:
-        recording: the recording (sensor size must match ``cfg``).
-        cfg: the filter settings (``cfg.epoch_us`` is the epoch).
+        recording: the recording (sensor size must match the settings).
+        cfg: the filter settings (``epoch_us`` is the epoch), or a
+            :class:`~spikefuse.snn.defaults.FilterPreset` whose ``found`` rule then decides
+            ``found``.
         max_epochs: stop after this many epochs.
 
     Returns:
         The :class:`SnnRun`.
     """
-    filt = StreamingFilter(cfg)
+    preset = as_preset(cfg)
+    filt = StreamingFilter(preset.config)
     filt.warm_up()
     ends, found, pos, ms = [], [], [], []
     it = filt.run(recording)
@@ -68,7 +73,7 @@ def run_filter(recording: Recording, cfg: FilterConfig, max_epochs: int | None =
     for t_end, out in it:
         t1 = time.perf_counter()
         ends.append(t_end)
-        found.append(bool(out.found))
+        found.append(preset.found(out))
         pos.append((float(out.position[0]), float(out.position[1])))
         ms.append((t1 - t0) * 1e3)
         if max_epochs is not None and len(ends) >= max_epochs:
@@ -153,9 +158,24 @@ def _whole_at_least(v, low: int) -> bool:
     return is_whole_number(v) and v >= low
 
 
+def as_preset(filter_config: FilterConfig | FilterPreset) -> FilterPreset:
+    """``filter_config`` as a :class:`~spikefuse.snn.defaults.FilterPreset` (a bare
+    :class:`~spikefuse.snn.config.FilterConfig` keeps the filter's own ``found``).
+
+    Raises:
+        ValueError: when it is neither.
+    """
+    if isinstance(filter_config, FilterPreset):
+        return filter_config
+    if isinstance(filter_config, FilterConfig):
+        return FilterPreset("config", filter_config, None)
+    raise ValueError(f"filter_config must be a FilterConfig or a FilterPreset; got "
+                     f"{type(filter_config).__name__}")
+
+
 def track_recording(
     recording: Recording,
-    filter_config: FilterConfig,
+    filter_config: FilterConfig | FilterPreset,
     detect: Callable[[np.ndarray], Detection],
     cnn_latency_us: int,
     fusion: FusionConfig | None = None,
@@ -171,7 +191,11 @@ def track_recording(
 
     Args:
         recording: events, frames and (for scores) ground truth.
-        filter_config: the filter (its sensor must match the recording).
+        filter_config: the filter (its sensor must match the recording): a
+            :class:`~spikefuse.snn.defaults.FilterPreset` (e.g.
+            ``filter_preset("rules", W, H)``, the commands' default), whose rule decides
+            ``found``, or a bare :class:`~spikefuse.snn.config.FilterConfig` (the filter's own
+            ``found``).
         detect: the CNN on one RGB frame.
         cnn_latency_us: CNN latency per inference, µs (> 0).
         fusion: Algorithm 2's settings.
@@ -215,6 +239,7 @@ def track_recording(
         raise ValueError("following the camera's rotation needs the recording's gyro and "
                          f"intrinsics; it has {missing}"
                          + (" (give a field of view)" if missing == "no intrinsics" else ""))
+    filter_config = as_preset(filter_config)
     snn = run_filter(recording, filter_config, max_epochs)
     if snn.epoch_end_us.size == 0:
         raise ValueError("the recording holds no epoch of events")
@@ -230,13 +255,13 @@ def track_recording(
     else:
         cached = CachedFrameDetector(recording, detect)
     frames = np.asarray(recording.frames.t_us, dtype=np.int64)
-    start = int(snn.epoch_end_us[0]) - int(filter_config.epoch_us)
+    start = int(snn.epoch_end_us[0]) - int(filter_config.config.epoch_us)
     common = dict(snn_latency_us=int(snn_latency_us), start_us=start)
     rotation = {}
     if follow_rotation:
         imu = recording.imu
         mapping = np.asarray((imu_to_camera or ImuToCamera()).rotation)
-        starts = snn.epoch_end_us - int(filter_config.epoch_us)
+        starts = snn.epoch_end_us - int(filter_config.config.epoch_us)
         held = np.clip(np.searchsorted(imu.t_us, starts, side="right") - 1, 0, None)
         rotation = {"omega_cam_rad_s": np.asarray(imu.gyro, dtype=np.float64)[held] @ mapping.T,
                     "intrinsics": recording.intrinsics}

@@ -60,6 +60,7 @@ is spread out) and the prey is rarely found while the camera turns. Sensor noise
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from numbers import Integral, Real
 
 import numpy as np
@@ -331,9 +332,115 @@ def chase_filter_config(width: int, height: int, epoch_us: int, hist_bin: int) -
     Raises:
         ValueError: naming the field, on an out-of-range setting (``FilterConfig``'s checks).
     """
-    return FilterConfig(
-        height=height, width=width, span=CHASE_SPAN, threshold=0.0, binarize=True,
+    return filter_preset("rules", width, height, epoch_us=epoch_us, hist_bin=hist_bin).config
+
+
+DEFAULT_HIST_BIN_PX = 10
+"""Layer-4 histogram bin ``β`` (px) of both presets: every measured figure uses 10 px."""
+
+
+@dataclass(frozen=True)
+class FoundRule:
+    """:func:`snn_found` with its settings bound: ``rule(output) -> bool``.
+
+    Attributes:
+        min_activity: layer-3 spikes needed (≥ 1).
+        peak_percent: share of them, in %, the best window must hold on both histograms.
+        window_frac: the window's width as a fraction of the sensor width, in ``(0, 1]``.
+
+    Raises:
+        ValueError: on out-of-range settings.
+    """
+
+    min_activity: int = CHASE_MIN_ACTIVITY
+    peak_percent: int = CHASE_PEAK_PERCENT
+    window_frac: float = CHASE_WINDOW_FRAC
+
+    def __post_init__(self):
+        if not isinstance(self.min_activity, Integral) or isinstance(self.min_activity, bool) \
+                or self.min_activity < 1:
+            raise ValueError(f"FoundRule.min_activity must be an integer ≥ 1; got "
+                             f"{self.min_activity!r}")
+        if not isinstance(self.peak_percent, Integral) or isinstance(self.peak_percent, bool) \
+                or not 0 <= self.peak_percent <= 100:
+            raise ValueError(f"FoundRule.peak_percent must be an integer in 0 … 100; got "
+                             f"{self.peak_percent!r}")
+        window_bins(1, self.window_frac)  # checks the fraction
+
+    def __call__(self, output):
+        return snn_found(output, min_activity=self.min_activity,
+                         peak_percent=self.peak_percent, window_frac=self.window_frac)
+
+
+FILTER_PRESETS = ("rules", "paper")
+"""Names :func:`filter_preset` accepts; the first is every command's default."""
+
+DEFAULT_FILTER_PRESET = FILTER_PRESETS[0]
+
+
+@dataclass(frozen=True)
+class FilterPreset:
+    """A named filter setting: the :class:`~spikefuse.snn.config.FilterConfig` and the rule
+    that decides ``found`` from its outputs.
+
+    Attributes:
+        name: one of :data:`FILTER_PRESETS`.
+        config: the filter settings.
+        found_rule: the :class:`FoundRule` to apply to each output, or ``None`` for the
+            filter's own ``found`` (``ΣS3 ≥ min_activity``).
+    """
+
+    name: str
+    config: FilterConfig
+    found_rule: FoundRule | None
+
+    def found(self, output) -> bool:
+        """``found`` of one filter output under this preset."""
+        return bool(output.found) if self.found_rule is None else bool(self.found_rule(output))
+
+
+def filter_preset(name: str, width: int, height: int, *, epoch_us: int = 3780,
+                  hist_bin: int = DEFAULT_HIST_BIN_PX, span: int = CHASE_SPAN,
+                  threshold: float = 0.0) -> FilterPreset:
+    """The filter settings of a named preset for a sensor.
+
+    - ``"rules"`` (the default of every command): the settings of the module docstring's rules
+      — the run-length velocity table over ``Δ_v = 0.25`` px bins for this span and threshold,
+      no depth inhibition, ``min_activity = 4`` and :class:`FoundRule` for ``found``. A prey is
+      not cancelled at any depth, and ``found`` stays at or below 5 % of epochs on noise and on
+      prey-free moving runs (``eval/snn_defaults.py``).
+    - ``"paper"``: the paper's tables (:class:`~spikefuse.snn.config.FilterConfig`'s own field
+      defaults: ``V[k] = k`` over 1-px bins — the table follows the span —,
+      ``D[k] = floor(exp(0.4k)) − 1``) and the filter's own ``found`` with ``min_activity = 1``.
+      The depth table reaches the full span at 6 m, so it cancels a prey at 6 m or farther
+      where the depth map covers it.
+
+    Args:
+        name: the preset, one of :data:`FILTER_PRESETS`.
+        width: sensor width ``W`` (px).
+        height: sensor height ``H`` (px).
+        epoch_us: epoch ``τ`` (µs).
+        hist_bin: layer-4 histogram bin ``β`` (px).
+        span: span ``s`` (px).
+        threshold: layer-2 threshold ``θ`` (≥ 0 for ``"rules"``: its table is built for it).
+
+    Returns:
+        The :class:`FilterPreset`.
+
+    Raises:
+        ValueError: on an unknown name or an out-of-range setting (naming it).
+    """
+    if name not in FILTER_PRESETS:
+        raise ValueError(f"unknown filter preset {name!r}; choose one of "
+                         f"{', '.join(FILTER_PRESETS)}")
+    paper = FilterConfig(height=height, width=width, span=span, threshold=threshold,
+                         epoch_us=epoch_us, hist_bin=hist_bin)  # checks every field
+    if name == "paper":
+        return FilterPreset(name, paper, None)
+    cfg = FilterConfig(
+        height=height, width=width, span=span, threshold=threshold, binarize=True,
         epoch_us=epoch_us, velocity_step_px=CHASE_VELOCITY_STEP_PX,
-        velocity_table=run_length_velocity_table(CHASE_SPAN, CHASE_VELOCITY_STEP_PX),
+        velocity_table=run_length_velocity_table(span, CHASE_VELOCITY_STEP_PX, threshold),
         depth_step_m=CHASE_DEPTH_STEP_M, depth_table=zero_depth_table(DEFAULT_DEPTH_BINS),
         hist_bin=hist_bin, min_activity=CHASE_MIN_ACTIVITY, polarity="both")
+    return FilterPreset(name, cfg, FoundRule())

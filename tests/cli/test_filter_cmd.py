@@ -12,6 +12,7 @@ import pytest
 from spikefuse.cli import main
 from spikefuse.events import Recording, make_events
 from spikefuse.snn.config import FilterConfig
+from spikefuse.snn.defaults import filter_preset, run_length_velocity_table, snn_found
 from spikefuse.snn.streaming import StreamingFilter
 
 W, H = 40, 30
@@ -56,13 +57,17 @@ def test_writes_csv_and_video(npy_input, tmp_path, capsys):
     assert list(rows[0]) == ["t_end_us", "x", "y", "found", "n_s3", "v_h", "v_v"]
     assert len(rows) == 12
     assert [int(r["t_end_us"]) for r in rows] == [EPOCH_US * (k + 1) for k in range(12)]
-    cfg = FilterConfig(H, W)
-    want = [o for _, o in StreamingFilter(cfg).run(Recording(ev, (W, H)))]
+    preset = filter_preset("rules", W, H)  # the default
+    want = [o for _, o in StreamingFilter(preset.config).run(Recording(ev, (W, H)))]
     for r, o in zip(rows, want, strict=True):
         assert (float(r["x"]), float(r["y"])) == tuple(o.position)
-        assert int(r["found"]) == int(o.found) and int(r["n_s3"]) == int(o.row_hist.sum())
+        assert int(r["found"]) == int(preset.found(o))
+        assert int(r["n_s3"]) == int(o.row_hist.sum())
         assert float(r["v_h"]) == 0.0 and float(r["v_v"]) == 0.0
-    assert all(int(r["found"]) for r in rows)
+    # the compact-spot rule drops the epochs where the noise spreads layer 3 over the sensor
+    found = [int(r["found"]) for r in rows]
+    assert 0 < sum(found) < 12
+    assert found == [int(snn_found(o)) for o in want]
     xs = [float(r["x"]) for r in rows]
     assert xs[-1] > xs[0] + 10  # follows the patch to the right
     cap = cv2.VideoCapture(str(video))
@@ -74,8 +79,34 @@ def test_writes_csv_and_video(npy_input, tmp_path, capsys):
     finally:
         cap.release()
     text = capsys.readouterr().out
-    assert "12 epochs" in text and "outputs/s" in text and "found in 100.0%" in text
+    assert "12 epochs" in text and "outputs/s" in text
+    assert f"found in {sum(found) / 12:.1%}" in text
     assert not list(tmp_path.glob(".*tmp*"))
+
+
+def test_paper_preset_is_the_filter_config_defaults(npy_input, tmp_path, capsys):
+    path, ev = npy_input
+    out = tmp_path / "paper.csv"
+    assert main(["filter", str(path), "--out", str(out), "--preset", "paper",
+                 "--hist-bin", "1"]) == 0
+    rows = read_csv(out)
+    want = [o for _, o in StreamingFilter(FilterConfig(H, W)).run(Recording(ev, (W, H)))]
+    assert [(float(r["x"]), float(r["y"])) for r in rows] == [tuple(o.position) for o in want]
+    assert [int(r["found"]) for r in rows] == [int(o.found) for o in want] == [1] * 12
+    assert "found in 100.0%" in capsys.readouterr().out
+
+
+def test_preset_span_and_threshold_rebuild_the_run_length_table(npy_input, tmp_path):
+    path, ev = npy_input
+    out = tmp_path / "s.csv"
+    assert main(["filter", str(path), "--out", str(out), "--span", "5", "--threshold", "1",
+                 "--max-epochs", "3"]) == 0
+    cfg = filter_preset("rules", W, H, span=5, threshold=1.0).config
+    assert cfg.velocity_table == run_length_velocity_table(5, 0.25, 1.0)
+    want = [o for _, o in StreamingFilter(cfg).run(Recording(ev, (W, H)))][:3]
+    assert [int(r["n_s3"]) for r in read_csv(out)] == [int(o.row_hist.sum()) for o in want]
+    assert main(["filter", str(path), "--out", str(tmp_path / "t.csv"), "--threshold",
+                 "-1"]) == 1
 
 
 def test_refuses_to_overwrite(npy_input, tmp_path, capsys):

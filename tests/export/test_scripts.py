@@ -43,12 +43,18 @@ def test_to_hls_script_with_learned_state(run, tmp_path):
     torch.save({"state_dict": {f"filter.{k}": v for k, v in m.state_dict().items()}},
                tmp_path / "tuned.pt")
     out = run(REPO_ROOT / "export" / "to_hls.py", "--out", tmp_path / "gen", "--size", "24x16",
-               "--span", "4", "--state", tmp_path / "tuned.pt", "--frac-bits", "6",
+               "--span", "4", "--preset", "paper", "--state", tmp_path / "tuned.pt",
+               "--frac-bits", "6",
                "--vectors", "random", "--epochs", "2", "--no-fusion")
     assert "quantization error" in out and "F = 6" in out
     man = json.loads((tmp_path / "gen" / "manifest.json").read_text())
     assert man["frac_bits"] == 6 and 0 < man["max_abs_error"] <= 2 ** -7
     assert (tmp_path / "gen" / "golden_random.txt").is_file()
+    # the default preset's tables (13 velocity entries at span 4) do not fit these weights
+    with pytest.raises(ValueError, match="does not fit .*--preset rules"):
+        run(REPO_ROOT / "export" / "to_hls.py", "--out", tmp_path / "gen2", "--size", "24x16",
+            "--span", "4", "--state", tmp_path / "tuned.pt", "--no-fusion")
+    assert not (tmp_path / "gen2").exists()
 
 
 def test_to_onnx_filter_script(run, tmp_path):
@@ -98,8 +104,8 @@ def test_a_training_checkpoint_exports_with_its_own_settings(run, tmp_path):
     state, fields = load_state(tmp_path / "last.ckpt")
     assert fields["velocity_step_px"] == 0.05 and fields["span"] == 4
     args = argparse.Namespace(size=None, state=str(tmp_path / "last.ckpt"), config=None,
-                              epoch_ms=None, span=None, threshold=None, hist_bin=None,
-                              min_activity=None, polarity=None, no_binarize=False)
+                              preset="rules", epoch_ms=None, span=None, threshold=None,
+                              hist_bin=None, min_activity=None, polarity=None, no_binarize=False)
     cfg, module = filter_from_args(args)
     assert (cfg.width, cfg.height, cfg.velocity_step_px, cfg.hist_bin) == (24, 16, 0.05, 4)
     for name, value in trained.filter.effective_parameters().items():

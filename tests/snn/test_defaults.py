@@ -12,8 +12,11 @@ from spikefuse.snn import StreamingFilter, algorithm1
 from spikefuse.snn.config import FilterConfig, FilterOutput, velocity_bin
 from spikefuse.snn.defaults import (
     CHASE_MIN_ACTIVITY,
+    FILTER_PRESETS,
     PROTOCOL_DEPTH_RANGE_M,
+    FoundRule,
     chase_filter_config,
+    filter_preset,
     max_depth_inhibition,
     peak_window_counts,
     run_length_k_v,
@@ -213,6 +216,42 @@ def test_chase_filter_config():
     assert FilterConfig.from_dict(cfg.to_dict()) == cfg
     with pytest.raises(ValueError, match="hist_bin"):
         chase_filter_config(320, 240, 3780, 0)
+
+
+def test_rules_preset_is_the_chase_filter_and_rule():
+    preset = filter_preset("rules", 320, 240)
+    assert FILTER_PRESETS[0] == "rules" and preset.name == "rules"
+    assert preset.config == chase_filter_config(320, 240, 3780, 10)
+    assert preset.found_rule == FoundRule()
+    spread = _output([2] * 12, [1] * 24)  # 24 spikes spread over the sensor
+    compact = _output([0, 6, 6, 0, 0, 0, 0, 0, 0, 0, 0, 0], [0] * 10 + [12] + [0] * 21)
+    assert not preset.found(spread) and preset.found(compact)
+    assert preset.found(compact) == snn_found(compact)
+
+
+def test_paper_preset_is_filter_config_defaults():
+    preset = filter_preset("paper", 320, 240, hist_bin=1)
+    assert preset.config == FilterConfig(height=240, width=320)
+    assert preset.found_rule is None
+    spread = _output([2] * 12, [1] * 24)
+    assert preset.found(spread) and not preset.found(_output([0] * 12, [0] * 24, found=False))
+    assert filter_preset("paper", 320, 240, span=6).config.velocity_table == tuple(
+        float(k) for k in range(7))
+
+
+def test_presets_reject():
+    with pytest.raises(ValueError, match="unknown filter preset 'fast'"):
+        filter_preset("fast", 320, 240)
+    with pytest.raises(ValueError, match="threshold"):
+        filter_preset("rules", 320, 240, threshold=-1.0)
+    with pytest.raises(ValueError, match="width"):
+        filter_preset("paper", 0, 240)
+    with pytest.raises(ValueError, match="peak_percent"):
+        FoundRule(peak_percent=120)
+    with pytest.raises(ValueError, match="min_activity"):
+        FoundRule(min_activity=0)
+    with pytest.raises(ValueError, match="window_frac"):
+        FoundRule(window_frac=0.0)
 
 
 # ---- measured behaviour ------------------------------------------------------------------------
