@@ -2,7 +2,8 @@
 
 Runs a detector checkpoint once over the validation frames of the drone-videos layout (held out
 by video, as in training: ``val_fraction`` 0.2, ``split_seed`` 0, every ``--stride``-th labelled
-frame, whole frames) and prints, per score threshold:
+frame, whole frames), or over every video of a layout with ``--all``, and prints, per score
+threshold:
 
 - ``centre acc (top box)``: frames with a drone whose top-scoring drone box, whatever its score,
   has its centre within 50 px of the true one (what ``DetectorModule`` logs as
@@ -51,11 +52,11 @@ def called_metrics(records: list[tuple], threshold: float, bins: tuple[str, ...]
 
 
 def score_frames(model, verifier, root: str | None, stride: int, radius: float = 50.0,
-                 top_k: int = 5, offset: int = 0, detector_weight: float | None = None
-                 ) -> list[tuple]:
+                 top_k: int = 5, offset: int = 0, detector_weight: float | None = None,
+                 all_videos: bool = False) -> list[tuple]:
     """Runs ``model`` (eval mode), verified by ``verifier`` when given, on every ``stride``-th
     held-out frame, from frame ``offset``, of the drone-videos layout at ``root`` (``None``: the
-    shared one).
+    shared one) — of every video there with ``all_videos``.
 
     Returns:
         ``(score, hit, has_drone, negative, distance_bin)`` per frame, for
@@ -72,13 +73,27 @@ def score_frames(model, verifier, root: str | None, stride: int, radius: float =
 
     weight = DETECTOR_SCORE_WEIGHT if detector_weight is None else detector_weight
 
-    dm = DroneVideoDataModule(root=root, batch_size=4, num_workers=0,
-                              eval_frame_stride=stride, eval_frame_offset=offset,
-                              augment=False)
-    dm.setup("validate")
+    if all_videos:
+        from torch.utils.data import DataLoader
+
+        from spikefuse.detect.data import DroneFrameDataset, collate_detection, list_videos
+
+        entries = list_videos(root)
+        if not entries:
+            raise ValueError(f"{root}: no video in the drone-videos layout (index.csv, "
+                             "videos/, labels/)")
+        dataset = DroneFrameDataset(entries, frame_stride=stride, frame_offset=offset,
+                                    augment=False)
+        loader = DataLoader(dataset, batch_size=4, collate_fn=collate_detection)
+    else:
+        dm = DroneVideoDataModule(root=root, batch_size=4, num_workers=0,
+                                  eval_frame_stride=stride, eval_frame_offset=offset,
+                                  augment=False)
+        dm.setup("validate")
+        loader = dm.val_dataloader()
     records = []
     with torch.no_grad():
-        for images, targets in dm.val_dataloader():
+        for images, targets in loader:
             for image, pred, t in zip(images, model(images), targets, strict=True):
                 if verifier is not None:
                     pred = verify_output(pred, image, verifier, top_k,
@@ -95,6 +110,9 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("checkpoint", help="a DetectorModule .ckpt or an exported .pt")
     p.add_argument("--root", default=None, help="drone-videos root (the shared one)")
+    p.add_argument("--all", action="store_true", dest="all_videos",
+                   help="score every video of the root, not only the held-out 20 %% (e.g. a "
+                        "folder of your own videos the detector never trained on)")
     p.add_argument("--stride", type=int, default=30, help="every N-th labelled frame (30)")
     p.add_argument("--offset", type=int, default=0,
                    help="first frame (0); e.g. 15 for the frames between the reported ones, "
@@ -142,14 +160,16 @@ def main(argv: list[str] | None = None) -> int:
     if not 0 <= weight <= 1:
         p.error(f"--detector-weight must be in [0, 1]; got {weight}")
     records = score_frames(model, verifier, args.root, args.stride, args.radius, args.top_k,
-                           args.offset, weight)
+                           args.offset, weight, all_videos=args.all_videos)
     first = called_metrics(records, 0.5, DISTANCE_BINS)
     if verifier is not None:
         print(f"verified by {vpath} (top {args.top_k} boxes; score "
               f"detector^{weight:g} · verifier^{1 - weight:g})")
     print(f"{ckpt}: {int(first['drone_frames'])} frames with a drone, "
           f"{int(first['negative_frames'])} bird/airplane/helicopter frames "
-          f"(held-out videos, every frame {args.stride} apart from frame {args.offset}); centre "
+          f"({'every video' if args.all_videos else 'held-out videos'} of "
+          f"{args.root or 'the shared layout'}, every frame {args.stride} apart from frame "
+          f"{args.offset}); centre "
           f"acc (top box, any score) {first['centre_top']:.3f}")
     head = ["threshold", "centre acc (called)", *(f"{b}" for b in DISTANCE_BINS), "false drone"]
     print(" | ".join(head))

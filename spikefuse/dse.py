@@ -53,8 +53,12 @@ GRID_DEFAULTS: dict[str, Any] = {"span": 10, "velocity_noise_percent": 0.0, "epo
 """Grid values when a sweep does not list a key; ``"fixed"`` radii come from ``fixed.fusion``
 (else :class:`~spikefuse.fusion.FusionConfig`'s defaults)."""
 
-FIXED_KEYS = ("hist_bin", "velocity_step_px", "velocity_bin_px_s", "radius_px", "fusion")
-"""Settings a sweep may fix: the filter's histogram bin ``β`` (px, default 1); its velocity bin,
+FIXED_KEYS = ("hist_bin", "velocity_step_px", "velocity_bin_px_s", "radius_px", "fusion",
+              "filter_preset")
+"""Settings a sweep may fix: ``filter_preset`` (``rules`` or ``paper``,
+:func:`~spikefuse.snn.defaults.filter_preset`: its tables and its ``found`` rule at the grid's
+span and epoch; without it the filter is ``FilterConfig``'s defaults with the settings below
+and its own ``found``); the filter's histogram bin ``β`` (px, default 1); its velocity bin,
 either ``velocity_step_px`` (``Δ_v``, px swept per epoch, default 1) or ``velocity_bin_px_s``
 (a bin of that many px/s: ``Δ_v = velocity_bin_px_s · τ``, so that the table's bins mean the
 same self-velocities at every epoch length); the accuracy radius (px, 50) and
@@ -152,6 +156,16 @@ def load_sweep(path: str | Path) -> dict[str, Any]:
         raise ValueError(f"{p}: unknown fixed keys {sorted(bad)}; known: {list(FIXED_KEYS)}")
     if {"velocity_step_px", "velocity_bin_px_s"} <= set(cfg.get("fixed") or {}):
         raise ValueError(f"{p}: fix velocity_step_px or velocity_bin_px_s, not both")
+    fixed = cfg.get("fixed") or {}
+    if "filter_preset" in fixed:
+        from spikefuse.snn.defaults import FILTER_PRESETS
+
+        if fixed["filter_preset"] not in FILTER_PRESETS:
+            raise ValueError(f"{p}: fixed.filter_preset must be one of {list(FILTER_PRESETS)}; "
+                             f"got {fixed['filter_preset']!r}")
+        if {"velocity_step_px", "velocity_bin_px_s"} & set(fixed):
+            raise ValueError(f"{p}: fixed.filter_preset sets the velocity bins; drop "
+                             "velocity_step_px / velocity_bin_px_s")
     sources = cfg.get("sources") or {}
     if not sources or set(sources) - {"sim", "videos"}:
         raise ValueError(f"{p}: sources must name 'sim' and/or 'videos'")
@@ -362,6 +376,7 @@ def run_cell(cell: Cell, out: Path) -> dict[str, Any]:
     from spikefuse.fusion.track import track_recording
     from spikefuse.sim.imu_emulation import noisy_self_velocity
     from spikefuse.snn.config import FilterConfig
+    from spikefuse.snn.defaults import filter_preset
 
     torch.set_num_threads(1)
     s = dict(cell.setting)
@@ -370,10 +385,15 @@ def run_cell(cell: Cell, out: Path) -> dict[str, Any]:
     rec = open_sequence(out, seq)
     try:
         epoch_us = int(round(float(s["epoch_ms"]) * 1000))
-        cfg = FilterConfig(width=rec.sensor_size[0], height=rec.sensor_size[1],
-                           span=int(s["span"]), epoch_us=epoch_us,
-                           hist_bin=int(fixed.get("hist_bin", 1)),
-                           velocity_step_px=velocity_step_px(fixed, epoch_us))
+        if "filter_preset" in fixed:
+            cfg = filter_preset(str(fixed["filter_preset"]), *rec.sensor_size,
+                                epoch_us=epoch_us, hist_bin=int(fixed.get("hist_bin", 1)),
+                                span=int(s["span"]))
+        else:
+            cfg = FilterConfig(width=rec.sensor_size[0], height=rec.sensor_size[1],
+                               span=int(s["span"]), epoch_us=epoch_us,
+                               hist_bin=int(fixed.get("hist_bin", 1)),
+                               velocity_step_px=velocity_step_px(fixed, epoch_us))
         noise = float(s["velocity_noise_percent"])
         if noise > 0 and rec.self_velocity is not None:
             sv = rec.self_velocity.to_memory()

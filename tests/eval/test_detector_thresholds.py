@@ -70,3 +70,23 @@ def test_shipped_detector_and_verifier_on_held_out_videos(thresholds_script, dro
     assert verified["false_drone"] <= 0.08
     assert verified["false_drone"] < alone["false_drone"] - 0.3
     assert verified["centre_called"] > alone["centre_called"] + 0.1
+
+
+def test_all_scores_every_video_of_a_folder(thresholds_script, tmp_path, capsys):
+    """``--all`` scores each video of a layout (4 tiny videos, every 5th of 10 labelled
+    frames: 2 drone videos → 2 + 2 drone frames, 2 distractors → 4 negative frames); without
+    it only the held-out split is scored."""
+    from spikefuse.detect.infer import DEFAULT_CHECKPOINT
+    from tests.detect import make_tiny_layout
+
+    root = make_tiny_layout(tmp_path / "layout")
+    argv = [str(DEFAULT_CHECKPOINT), "--root", str(root), "--stride", "5", "--verifier",
+            "none", "--thresholds", "0.5"]
+    assert thresholds_script.main([*argv, "--all"]) == 0
+    out = capsys.readouterr().out
+    assert "4 frames with a drone, 4 bird/airplane/helicopter frames (every video of" in out
+    assert thresholds_script.main(argv) == 0
+    held = capsys.readouterr().out
+    assert "(held-out videos of" in held
+    n_drone = int(held.split(" frames with a drone")[0].rsplit(" ", 1)[-1])
+    assert n_drone < 4

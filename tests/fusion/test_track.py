@@ -98,3 +98,25 @@ def test_imu_to_camera_only_with_follow_rotation(monkeypatch):
     with pytest.raises(ValueError, match="imu_to_camera"):
         track_recording(rec, FilterConfig(width=64, height=48), _never, 63_000,
                         follow_rotation=True, imu_to_camera=np.eye(3))
+
+
+def test_run_filter_decides_found_by_the_presets_rule():
+    """Uniform noise: the filter's own ``found`` fires in every epoch, the rules preset's
+    compact-spot rule in almost none; positions are the same filter's either way."""
+    from spikefuse.fusion.track import as_preset, run_filter
+    from spikefuse.snn.defaults import filter_preset
+
+    rng = np.random.default_rng(3)
+    n = 60_000
+    ev = make_events(np.sort(rng.integers(0, 60 * 3780, n)), rng.integers(0, 160, n),
+                     rng.integers(0, 120, n), rng.integers(0, 2, n))
+    rec = Recording(ev, (160, 120))
+    preset = filter_preset("rules", 160, 120)
+    ruled = run_filter(rec, preset)
+    own = run_filter(rec, preset.config)
+    assert ruled.found.size == own.found.size == 60
+    assert own.found.all() and ruled.found.mean() <= 0.05
+    assert np.array_equal(ruled.position, own.position)
+    assert as_preset(preset) is preset and as_preset(preset.config).found_rule is None
+    with pytest.raises(ValueError, match="FilterConfig or a FilterPreset"):
+        as_preset({"width": 160})
