@@ -3,7 +3,11 @@
 Reads a recording or a video (events emulated from the video's frames, the camera taken as
 static: zero self-velocity), runs the ego-motion filter per epoch, the detector on the frames
 the CNN engine picks (with ``--cnn-latency-ms``, or the detector's latency measured on this
-host), and Algorithm 2 (:func:`spikefuse.fusion.track.track_recording`). Prints a table of the
+host), and Algorithm 2 (:func:`spikefuse.fusion.track.track_recording`). Its defaults are the
+settings of the real-video figures in docs/results.md: the filter's ``rules`` preset, SNN and
+anchor radii of 40 px, and a CNN run that finds no drone resetting the suspicion
+(``--anchor-radius-px 122 --snn-radius-px 122 --no-miss-resets-suspicion`` is Algorithm 2 as
+published). Prints a table of the
 three streams' metrics when there is ground truth (a recording's, or a video's labels:
 ``--labels`` or the drone-videos layout), writes a CSV of every output —
 ``stream, t_us, found, x, y, latency_us, source, suspicion, snn_trusted`` (µs, px; the last
@@ -36,6 +40,13 @@ if TYPE_CHECKING:
     from spikefuse.fusion import FusionConfig
 
 HELP = "localize with SNN, CNN and their fusion on one latency-true clock; table, CSV, video"
+
+TRACK_ANCHOR_RADIUS_PX = 40.0
+"""``track``'s SNN–CNN consistency radius (px): the setting of docs/results.md's real-video
+figures (``FusionConfig``'s own default is 122 px, the paper's)."""
+
+TRACK_SNN_RADIUS_PX = 40.0
+"""``track``'s SNN–SNN consistency radius (px), likewise."""
 
 CSV_COLUMNS = ("stream", "t_us", "found", "x", "y", "latency_us", "source", "suspicion",
                "snn_trusted")
@@ -85,13 +96,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         default="adaptive", help="the fused system's CNN schedule (adaptive)")
     parser.add_argument("--cnn-period-ms", type=finite_float, default=None,
                         help="fixed period / adaptive close-prey period (default 50 epochs)")
-    parser.add_argument("--anchor-radius-px", type=finite_float, default=None,
-                        help="SNN–CNN consistency radius (default: the FusionConfig default)")
-    parser.add_argument("--snn-radius-px", type=finite_float, default=None,
-                        help="SNN–SNN consistency radius (default: the FusionConfig default)")
-    parser.add_argument("--miss-resets-suspicion", action="store_true",
+    parser.add_argument("--anchor-radius-px", type=finite_float,
+                        default=TRACK_ANCHOR_RADIUS_PX,
+                        help=f"SNN–CNN consistency radius ({TRACK_ANCHOR_RADIUS_PX:g})")
+    parser.add_argument("--snn-radius-px", type=finite_float, default=TRACK_SNN_RADIUS_PX,
+                        help=f"SNN–SNN consistency radius ({TRACK_SNN_RADIUS_PX:g})")
+    parser.add_argument("--miss-resets-suspicion", action=argparse.BooleanOptionalAction,
+                        default=True,
                         help="a CNN run that finds no drone sets the suspicion to 0 "
-                             "(FusionConfig.miss_resets_suspicion; the real-video setting)")
+                             "(FusionConfig.miss_resets_suspicion, the paper's Fig. 4D; on "
+                             "by default)")
     parser.add_argument("--snn-trust", type=int, nargs=2, default=None,
                         metavar=("CHECKS", "AGREEING"),
                         help="the SNN-trust check: the SNN is the fused output only while at "

@@ -86,13 +86,16 @@ def test_fusion_settings_from_the_command_line():
 
     parser = argparse.ArgumentParser()
     track_cmd.add_arguments(parser)
-    assert track_cmd.fusion_config(parser.parse_args(["x.mp4"])) == FusionConfig()
+    video = dict(anchor_radius_px=40.0, snn_radius_px=40.0, miss_resets_suspicion=True)
+    assert track_cmd.fusion_config(parser.parse_args(["x.mp4"])) == FusionConfig(**video)
     got = track_cmd.fusion_config(parser.parse_args(
-        ["x.mp4", "--miss-resets-suspicion", "--anchor-radius-px", "40"]))
-    assert got == FusionConfig(anchor_radius_px=40.0, miss_resets_suspicion=True)
+        ["x.mp4", "--no-miss-resets-suspicion", "--anchor-radius-px", "122",
+         "--snn-radius-px", "122"]))
+    assert got == FusionConfig()  # Algorithm 2 as published
     got = track_cmd.fusion_config(parser.parse_args(
         ["x.mp4", "--snn-trust", "4", "2", "--snn-trust-unchecked", "disagree"]))
-    assert got == FusionConfig(trust_window=4, trust_min_agreements=2, trust_unchecked=False)
+    assert got == FusionConfig(**video, trust_window=4, trust_min_agreements=2,
+                               trust_unchecked=False)
     for bad, match in ((["40", "2"], "CHECKS must be in 1..32"),
                        (["4", "5"], r"AGREEING must be in 0..CHECKS \(4\)")):
         with pytest.raises(ValueError, match=match):
