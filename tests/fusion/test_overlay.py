@@ -5,6 +5,7 @@ from __future__ import annotations
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from spikefuse.fusion.overlay import draw_streams
 
@@ -45,3 +46,81 @@ def test_nothing_before_it_is_available_and_no_point_without_a_find():
     img, f = _draw(250)  # the SNN's latest output found nothing: no circle
     assert f == 0
     assert not img[20, 26].any() and not img[60, 66].any()
+
+
+# ---- compose_panels ----------------------------------------------------------------------------
+
+
+def _panels(t, **kwargs):
+    from spikefuse.events import make_events
+    from spikefuse.fusion.overlay import compose_panels
+
+    rgb = np.full((80, 100, 3), 200, np.uint8)
+    ev = make_events([10, 20], [30, 31], [50, 50], [1, 0])
+    runs = [SimpleNamespace(frame_t_us=60, available_t_us=180, found=True,
+                            box=(40.0, 5.0, 55.0, 15.0))]
+    fused = {**FUSED, "suspicion": np.array([3, 7])}
+    return compose_panels(rgb, ev, np.array([[5, 6]]), t, _Snn(), runs, fused, **kwargs)
+
+
+def test_panel_scale_hand_cases():
+    from spikefuse.fusion.overlay import panel_scale
+
+    assert panel_scale(100) == 4.0 and panel_scale(320) == 1.0 and panel_scale(64) == 5.0
+    assert panel_scale(640) == 0.75 and panel_scale(480) == 1.0
+    with pytest.raises(ValueError, match="width_px"):
+        panel_scale(0)
+
+
+def test_panels_place_each_stream_in_its_panel():
+    from spikefuse.fusion.overlay import (
+        CNN_BOX_BGR,
+        EVENT_OFF_BGR,
+        EVENT_ON_BGR,
+        FUSED_BGR,
+        MIN_VIDEO_WIDTH_PX,
+        S3_BGR,
+        SNN_BGR,
+        TRUTH_BGR,
+    )
+
+    img = _panels(190, truth_box=(60.0, 30.0, 20.0, 20.0), suspicion_threshold=6)
+    s, top, pw = 4, 20, 400  # 100 px sensor → ×4 panels of 400 px under a 20 px title bar
+    assert img.shape[1] >= MIN_VIDEO_WIDTH_PX and img.shape[0] % 2 == 0
+    assert img.shape[1] == 3 * pw + 2 * 2 and img.shape[0] == top + 80 * s + 24
+    # panel 1: the CNN box's left edge at x = 40 px
+    assert (img[top + 8 * s, 40 * s] == CNN_BOX_BGR).all()
+    # panel 2: ON event at (30, 50), OFF at (31, 50), layer 3 at (5, 6), SNN point at (20, 20)
+    x2 = pw + 2
+    assert (img[top + 50 * s + 1, x2 + 30 * s + 1] == EVENT_ON_BGR).all()
+    assert (img[top + 50 * s + 1, x2 + 31 * s + 1] == EVENT_OFF_BGR).all()
+    assert (img[top + 6 * s + 1, x2 + 5 * s + 1] == S3_BGR).all()
+    assert (np.abs(img[top:top + 80 * s, x2:x2 + pw].astype(int) - SNN_BGR).sum(-1)
+            == 0).any()
+    # panel 3: the fused cross at (70, 40) and the truth box's top edge at y = 30
+    x3 = 2 * (pw + 2)
+    cy, cx = top + int(round(40.5 * s)), x3 + int(round(70.5 * s))
+    assert (img[cy, cx] == FUSED_BGR).all()
+    assert (img[top + 30 * s, x3 + 65 * s] == TRUTH_BGR).all()
+    # the legend strip is not empty
+    assert img[-24:].any()
+
+
+def test_panels_show_nothing_before_it_exists():
+    from spikefuse.fusion.overlay import CNN_BOX_BGR, FUSED_BGR
+
+    img = _panels(120)  # CNN result available at 180 µs, fused output at 150 µs
+    top, s = 20, 4
+    assert not (img[top + 8 * s, 40 * s] == CNN_BOX_BGR).all()
+    x3 = 2 * (400 + 2)
+    assert not (img[top + int(round(40.5 * s)), x3 + int(round(70.5 * s))] == FUSED_BGR).all()
+
+
+def test_panels_reject_bad_frames():
+    from spikefuse.fusion.overlay import compose_panels
+
+    with pytest.raises(ValueError, match="rgb must be uint8"):
+        compose_panels(np.zeros((8, 8), np.uint8), np.zeros(0), np.zeros((0, 2)), 0, _Snn(),
+                       [], FUSED)
+    with pytest.raises(ValueError, match="trace_us"):
+        _panels(190, trace_us=0)
