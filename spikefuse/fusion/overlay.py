@@ -8,7 +8,7 @@ the suspicion trace. :func:`draw_streams` draws all three streams on one frame."
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -276,5 +276,79 @@ def compose_panels(rgb: np.ndarray, events: np.ndarray, s3_xy: np.ndarray, t_us:
     return frame
 
 
+def recording_panels(recording: Any, result: Any, preset: Any, fps: float, *,
+                     slow: bool = False, suspicion_threshold: int | None = None,
+                     title: str = "") -> Iterator[np.ndarray]:
+    """The panels (:func:`compose_panels`) of a :func:`~spikefuse.fusion.track.track_recording`
+    result, frame by frame.
+
+    The filter runs again over the recording with the same settings and inputs (and its layer
+    maps kept), so each frame shows the events and layer-3 survivors of the epochs since the
+    previous frame. At ``fps`` frames per second of video that is real time (the epochs of
+    ``1/fps`` s per frame); ``slow`` shows one epoch per frame instead.
+
+    Args:
+        recording: the recording the result came from (with ``frames``).
+        result: the :class:`~spikefuse.fusion.track.TrackResult`.
+        preset: the :class:`~spikefuse.snn.defaults.FilterPreset` (or ``FilterConfig``) the
+            result used.
+        fps: frames per second of the video to write (> 0).
+        slow: one epoch per frame.
+        suspicion_threshold: drawn on the suspicion trace when given.
+        title: shown at the legend's right end.
+
+    Yields:
+        BGR uint8 frames, all of one size.
+
+    Raises:
+        ValueError: on a recording without frames or a non-positive ``fps``.
+    """
+    from spikefuse.fusion.track import as_preset
+    from spikefuse.snn.streaming import StreamingFilter, epoch_inputs
+
+    if not (isinstance(fps, int | float) and np.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be a finite number > 0; got {fps!r}")
+    if recording.frames is None:
+        raise ValueError("the recording has no RGB frames to draw on")
+    cfg = as_preset(preset).config
+    streams = result.streams()
+    snn, fused = streams["snn"], streams["fused"].arrays()
+    runs = result.fused_timeline.cnn_runs
+    frames = recording.frames
+    t_frames = np.asarray(frames.t_us, dtype=np.int64)
+    truth = recording.ground_truth
+    last_us = int(result.snn.epoch_end_us[-1]) if result.snn.epoch_end_us.size else -1
+    period_us = int(cfg.epoch_us) if slow else max(int(cfg.epoch_us), round(1e6 / fps))
+    filt = StreamingFilter(cfg, return_maps=True)
+    events: list[np.ndarray] = []
+    survivors: list[np.ndarray] = []
+    frame_end = None
+    for ep, v_h, v_v, depth in epoch_inputs(recording, cfg.epoch_us):
+        if ep.t_end_us > last_us:
+            break
+        filt.push(ep.events)
+        out = filt.end_epoch(v_h, v_v, depth)
+        if frame_end is None:
+            frame_end = ep.t_start_us + period_us
+        events.append(ep.events)
+        ys, xs = np.nonzero(out.s3)
+        survivors.append(np.stack([xs, ys], 1))
+        if ep.t_end_us < frame_end:
+            continue
+        t = int(ep.t_end_us)
+        i = max(int(np.searchsorted(t_frames, t, side="right")) - 1, 0)
+        box = None
+        if truth is not None:
+            st = truth.at(t)
+            if st.visible and st.box is not None and np.all(np.isfinite(st.box)):
+                box = tuple(float(v) for v in st.box)
+        yield compose_panels(np.asarray(frames.values[i]), np.concatenate(events),
+                             np.concatenate(survivors), t, snn, runs, fused, truth_box=box,
+                             suspicion_threshold=suspicion_threshold, title=title)
+        events, survivors = [], []
+        while frame_end <= t:
+            frame_end += period_us
+
+
 __all__ = ["MIN_VIDEO_WIDTH_PX", "compose_panels", "draw_streams", "legend_strip",
-           "panel_scale"]
+           "panel_scale", "recording_panels"]

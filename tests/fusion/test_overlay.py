@@ -124,3 +124,49 @@ def test_panels_reject_bad_frames():
                        [], FUSED)
     with pytest.raises(ValueError, match="trace_us"):
         _panels(190, trace_us=0)
+
+
+def _tracked(duration_us=100_000):
+    """0.1 s: a 6×6 patch moving right on a 64×48 sensor, frames every 10 ms, a CNN that boxes
+    the patch, tracked by the rules preset."""
+    from spikefuse.events import Recording, make_events
+    from spikefuse.events.series import SampleHoldSeries
+    from spikefuse.fusion.timeline import Detection
+    from spikefuse.fusion.track import track_recording
+    from spikefuse.snn.defaults import filter_preset
+
+    ts, xs, ys = [], [], []
+    for t in range(0, duration_us, 500):
+        x0 = 5 + t // 5000
+        px, py = np.meshgrid(np.arange(x0, x0 + 6), np.arange(20, 26))
+        ts.append(np.full(px.size, t))
+        xs.append(px.ravel())
+        ys.append(py.ravel())
+    ev = make_events(np.concatenate(ts), np.concatenate(xs), np.concatenate(ys))
+    frames = SampleHoldSeries(np.arange(0, duration_us, 10_000),
+                              np.full((duration_us // 10_000, 48, 64, 3), 90, np.uint8),
+                              name="frames")
+    rec = Recording(ev, (64, 48), frames=frames)
+    preset = filter_preset("rules", 64, 48)
+
+    def detect(rgb):
+        return Detection(True, (10.0, 20.0, 16.0, 26.0), 0.9)
+
+    return rec, track_recording(rec, preset, detect, cnn_latency_us=20_000), preset
+
+
+def test_recording_panels_real_time_and_slow():
+    from spikefuse.fusion.overlay import MIN_VIDEO_WIDTH_PX, S3_BGR, recording_panels
+
+    rec, res, preset = _tracked()
+    epochs = res.snn.epoch_end_us.size
+    fast = list(recording_panels(rec, res, preset, fps=100.0))  # 10 ms per frame
+    slow = list(recording_panels(rec, res, preset, fps=100.0, slow=True))
+    assert len(slow) == epochs
+    assert len(fast) == pytest.approx(epochs * preset.config.epoch_us / 10_000, abs=1)
+    assert {f.shape for f in fast} == {fast[0].shape} and fast[0].shape[1] >= MIN_VIDEO_WIDTH_PX
+    # the patch's layer-3 survivors show in the events panel of some frame
+    pw = fast[0].shape[1] // 3
+    assert any((f[:, pw:2 * pw] == S3_BGR).all(-1).any() for f in fast)
+    with pytest.raises(ValueError, match="fps"):
+        next(recording_panels(rec, res, preset, fps=0.0))
