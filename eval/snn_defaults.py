@@ -88,7 +88,7 @@ def sim_runs(seed_base: int) -> list[tuple[str, str, list[str], dict]]:
 def recording_for(name: str, presets: list[str], overrides: dict, size: tuple[int, int],
                   seconds: float, cache: Path):
     """The run's recording, simulated into ``cache`` unless it is there already."""
-    from spikefuse.events.recording import open_recording
+    from spikefuse.events.readers import open_recording
     from spikefuse.sim.simulate import load_sim_config, simulate
 
     cfg = load_sim_config(presets, width=size[0], height=size[1], seconds=seconds, **overrides)

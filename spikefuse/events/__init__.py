@@ -17,6 +17,7 @@ from spikefuse.events.epochs import (
 )
 from spikefuse.events.imu import ImuToCamera, self_velocity_from_gyro, self_velocity_series
 from spikefuse.events.labels import DroneVideoInfo, read_drone_index, read_drone_labels
+from spikefuse.events.readers import open_recording
 from spikefuse.events.recording import (
     ArrayEventSource,
     CameraIntrinsics,
@@ -25,7 +26,6 @@ from spikefuse.events.recording import (
     ImuData,
     Recording,
     TargetState,
-    open_recording,
 )
 from spikefuse.events.series import SampleHoldSeries
 from spikefuse.events.types import (

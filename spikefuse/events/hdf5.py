@@ -1405,7 +1405,7 @@ def convert_to_hdf5(
         ValueError: when the input cannot be read or the output exists and ``overwrite`` is
             false; no file is left under ``out_path`` then.
     """
-    from spikefuse.events.recording import open_recording
+    from spikefuse.events.readers import open_recording
 
     src = Path(src_path)
     out = Path(out_path)

@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
@@ -411,57 +410,3 @@ class Recording:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def open_recording(path: str | Path, **kwargs) -> Recording:
-    """Opens any supported recording, choosing the reader from the file.
-
-    Supported: the project's HDF5 format and DSEC-style HDF5 (``.h5``/``.hdf5``), AEDAT4
-    (``.aedat4``), an RPG event-camera-dataset folder (``events.txt``), ``.npy``/``.npz``
-    structured event arrays, and videos (``.mp4``/``.avi``/``.mov``/``.mkv``, turned into events;
-    ``kwargs`` go to :func:`spikefuse.events.video.video_to_recording`).
-
-    Args:
-        path: file or folder.
-        **kwargs: reader options (see each reader).
-
-    Returns:
-        The :class:`Recording`; close it (or use ``with``) when it is file-backed.
-
-    Raises:
-        ValueError: when the path is missing or of an unknown or corrupt kind.
-    """
-    path = Path(path)
-    if not path.exists():
-        raise ValueError(f"no such file or folder: {path}")
-    suffix = path.suffix.lower()
-    if path.is_dir():
-        if (path / "events.txt").exists() or (path / "events.zip").exists():
-            from spikefuse.events.rpg import read_rpg
-
-            return read_rpg(path, **kwargs)
-        raise ValueError(f"{path} is a folder without events.txt (RPG layout expected)")
-    if suffix in (".h5", ".hdf5"):
-        from spikefuse.events.hdf5 import read_hdf5
-
-        return read_hdf5(path, **kwargs)
-    if suffix == ".aedat4":
-        from spikefuse.events.aedat import read_aedat4
-
-        return read_aedat4(path, **kwargs)
-    if suffix in (".npy", ".npz"):
-        from spikefuse.events.numpy_io import read_numpy
-
-        return read_numpy(path, **kwargs)
-    if suffix in (".mp4", ".avi", ".mov", ".mkv"):
-        from spikefuse.events.video import video_to_recording
-
-        return video_to_recording(path, **kwargs)
-    if path.name == "events.txt":
-        from spikefuse.events.rpg import read_rpg
-
-        return read_rpg(path.parent, **kwargs)
-    raise ValueError(
-        f"unknown recording type {suffix!r} for {path}; expected .h5/.hdf5, .aedat4, .npy/.npz, "
-        "a video (.mp4/.avi/.mov/.mkv) or an RPG folder with events.txt"
-    )

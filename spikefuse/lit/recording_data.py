@@ -75,7 +75,8 @@ import torch
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
 from spikefuse.events.epochs import count_frame
-from spikefuse.events.recording import Recording, open_recording
+from spikefuse.events.readers import open_recording
+from spikefuse.events.recording import Recording
 from spikefuse.events.types import DEFAULT_EPOCH_US
 from spikefuse.snn.streaming import velocity_source
 

@@ -52,7 +52,8 @@ from pathlib import Path
 
 import numpy as np
 
-from spikefuse.events.recording import Recording, open_recording
+from spikefuse.events.readers import open_recording
+from spikefuse.events.recording import Recording
 from spikefuse.snn import kernels
 from spikefuse.snn.config import FilterConfig, depth_bins, velocity_bin
 from spikefuse.snn.reference import counts_from_events

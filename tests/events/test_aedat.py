@@ -21,7 +21,8 @@ from spikefuse.events.aedat import (
     read_aedat4,
     write_aedat4,
 )
-from spikefuse.events.recording import ImuData, Recording, open_recording
+from spikefuse.events.readers import open_recording
+from spikefuse.events.recording import ImuData, Recording
 from spikefuse.events.series import SampleHoldSeries
 from spikefuse.events.types import EVENT_DTYPE, make_events, validate_events
 

@@ -23,12 +23,12 @@ from spikefuse.events.numpy_io import (
     sensor_size_arg,
     write_numpy,
 )
+from spikefuse.events.readers import open_recording
 from spikefuse.events.recording import (
     CameraIntrinsics,
     GroundTruth,
     ImuData,
     Recording,
-    open_recording,
 )
 from spikefuse.events.series import SampleHoldSeries
 from spikefuse.events.types import EVENT_DTYPE, make_events

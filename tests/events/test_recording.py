@@ -86,7 +86,7 @@ def test_open_recording_errors(tmp_path):
     (tmp_path / "x.txt").write_text("hello")
     with pytest.raises(ValueError, match="unknown recording type"):
         open_recording(tmp_path / "x.txt")
-    with pytest.raises(ValueError, match="RPG layout"):
+    with pytest.raises(ValueError, match="without events.txt"):
         open_recording(tmp_path)
 
 

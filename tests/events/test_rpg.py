@@ -14,7 +14,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from spikefuse.events.recording import CameraIntrinsics, ImuData, Recording, open_recording
+from spikefuse.events.readers import open_recording
+from spikefuse.events.recording import CameraIntrinsics, ImuData, Recording
 from spikefuse.events.rpg import (
     DAVIS240_SIZE,
     META_FILE,
