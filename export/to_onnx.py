@@ -11,7 +11,8 @@ Examples::
 Each export is followed by a check on one seeded random input: the onnxruntime session's
 outputs against torch's (max abs difference printed; exit status 1 when the filter's outputs are
 not identical for integer weights, or when detector boxes differ by more than the stated
-tolerance).
+tolerance). The model is written under a temporary name beside ``--out`` and moved onto it only
+when the check passes, so a failed export leaves no ``.onnx`` behind.
 """
 
 from __future__ import annotations
@@ -24,11 +25,8 @@ import numpy as np
 
 
 def main(argv=None) -> int:
-    import torch
-
-    from spikefuse.cli.outputs import check_output
-    from spikefuse.export import onnx as sx
-    from spikefuse.export._scripts import add_filter_arguments, filter_from_args, parse_size
+    from spikefuse.cli.outputs import check_output, staged_outputs
+    from spikefuse.export._scripts import add_filter_arguments, parse_size
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="what", required=True)
@@ -51,14 +49,29 @@ def main(argv=None) -> int:
     d.add_argument("--out", required=True, help="the .onnx file")
     d.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     args = ap.parse_args(argv)
-    check_output(Path(args.out), args.overwrite, (".onnx",))
+    out = check_output(Path(args.out), args.overwrite, (".onnx",))
+    with staged_outputs(out, overwrite=args.overwrite) as (tmp,):
+        ok = _export(args, tmp, out)
+        if not ok:
+            raise ValueError(f"the onnxruntime check failed; {out} was not written")
+    print(f"wrote {out}")
+    return 0
+
+
+def _export(args: argparse.Namespace, tmp: Path, out: Path) -> bool:
+    """Exports to ``tmp`` and checks it (the report names ``out``); returns whether it passed."""
+    import torch
+
+    from spikefuse.export import onnx as sx
+    from spikefuse.export._scripts import filter_from_args
+
     rng = np.random.default_rng(0)
 
     if args.what == "filter":
         cfg, module = filter_from_args(args)
         module = module.to(getattr(torch, args.dtype))
         module.excitation = args.excitation
-        path = sx.to_onnx(module, args.out, depth=not args.no_depth, maps=not args.no_maps)
+        path = sx.to_onnx(module, tmp, depth=not args.no_depth, maps=not args.no_maps)
         counts = rng.integers(0, 3, (2, 1, cfg.height, cfg.width)) * (
             rng.random((2, 1, cfg.height, cfg.width)) < 0.2)
         vel = rng.uniform(0, 3000, (2, 2))
@@ -70,11 +83,11 @@ def main(argv=None) -> int:
         same = all(got[i] is None or np.array_equal(got[i], ref[i].numpy())
                    for i in range(len(got)))
         kind = "learned" if module.learnable else "hard-coded"
-        print(f"wrote {path}: filter {cfg.width}x{cfg.height}, {args.dtype}, {kind} weights; "
+        print(f"{out}: filter {cfg.width}x{cfg.height}, {args.dtype}, {kind} weights; "
               f"onnxruntime vs torch on a random batch of 2: "
               f"{'identical' if same else 'DIFFERENT'}")
         integer = all(bool((v == v.round()).all()) for v in module.effective_parameters().values())
-        return 0 if same or not integer else 1
+        return same or not integer
 
     from spikefuse.detect import build_detector, load_detector
     from spikefuse.detect.infer import default_checkpoint
@@ -92,7 +105,7 @@ def main(argv=None) -> int:
     model = (load_detector(args.name, checkpoint) if checkpoint else
              build_detector(args.name)).eval()
     what = f"weights {Path(checkpoint).name}" if checkpoint else "random weights (seed 0)"
-    path = sx.detector_to_onnx(model, args.out, (w, h))
+    path = sx.detector_to_onnx(model, tmp, (w, h))
     image = torch.from_numpy(rng.random((3, h, w), dtype=np.float32))
     with torch.no_grad():
         ref = model([image])[0]
@@ -101,10 +114,10 @@ def main(argv=None) -> int:
     err = float(np.abs(got["boxes"] - ref["boxes"].numpy()).max()) if n_ref == n_got and n_ref \
         else (0.0 if n_ref == n_got else float("inf"))
     ok = err <= sx.DETECTOR_BOX_TOL_PX
-    print(f"wrote {path}: {type(model).__name__}, {what}, image {w}x{h}; onnxruntime vs "
+    print(f"{out}: {type(model).__name__}, {what}, image {w}x{h}; onnxruntime vs "
           f"torch: {n_got} vs {n_ref} boxes, max |Δbox| {err:.3g} px "
           f"({'PASS' if ok else 'FAIL'}: tolerance {sx.DETECTOR_BOX_TOL_PX:g} px)")
-    return 0 if ok else 1
+    return ok
 
 
 if __name__ == "__main__":

@@ -6,6 +6,8 @@ import argparse
 import time
 from pathlib import Path
 
+from spikefuse.cli.inputs import add_stall_timeout_argument
+
 HELP = "convert any supported input to the project's HDF5 recording format"
 
 
@@ -24,11 +26,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--compression", choices=("blosc-lz4", "gzip", "lzf", "none"),
                         default="blosc-lz4",
                         help="HDF5 compression (gzip: readable without hdf5plugin)")
+    add_stall_timeout_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
-    from spikefuse.cli.inputs import video_reader_options
+    from spikefuse.cli.inputs import reader_options, video_reader_options
     from spikefuse.cli.outputs import check_output
+    from spikefuse.cli.progress import progress_bar
     from spikefuse.events.hdf5 import convert_to_hdf5
 
     out = check_output(Path(args.output), args.overwrite, (".h5", ".hdf5"))
@@ -36,10 +40,22 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--max-frames must be ≥ 1")
     kwargs = video_reader_options(args.input, max_frames=("--max-frames", args.max_frames),
                                   mode=("--video-mode", args.video_mode))
+    kwargs.update(reader_options(args.input, args))
     start = time.perf_counter()
     compression = None if args.compression == "none" else args.compression
-    convert_to_hdf5(args.input, out, overwrite=args.overwrite, frames=args.frames,
-                    compression=compression, **kwargs)
+    bar = progress_bar(desc="convert", unit="ev", unit_scale=True,
+                       quiet=getattr(args, "quiet", False))
+
+    def advance(done: int, total: int) -> None:
+        if bar.total != total:
+            bar.total = total
+        bar.update(done - bar.n)
+
+    try:
+        convert_to_hdf5(args.input, out, overwrite=args.overwrite, frames=args.frames,
+                        compression=compression, progress=advance, **kwargs)
+    finally:
+        bar.close()
     elapsed = time.perf_counter() - start
     print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB) in {elapsed:.2f} s")
     return 0

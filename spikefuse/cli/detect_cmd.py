@@ -143,10 +143,17 @@ def run(args: argparse.Namespace) -> int:
     vpath = resolve_verifier(args.verifier, ckpt)
     verifier = None if vpath is None else load_verifier(vpath)
 
+    from spikefuse.cli.progress import progress_bar
+
+    total = max(int(info.frame_count) - args.start_frame, 0) or None
+    if total is not None and args.max_frames is not None:
+        total = min(total, args.max_frames)
+    bar = progress_bar(total=total, desc="detect", unit="frame",
+                       quiet=getattr(args, "quiet", False))
     n = n_present = 0
     busy = 0.0
     start = time.perf_counter()
-    with staged_outputs(out_path, video_path) as (tmp_csv, tmp_video):
+    with staged_outputs(out_path, video_path, overwrite=args.overwrite) as (tmp_csv, tmp_video):
         writer = (None if tmp_video is None else
                   mp4_writer(tmp_video, info.fps, (info.width, info.height), video_path))
         try:
@@ -170,10 +177,12 @@ def run(args: argparse.Namespace) -> int:
                     table.writerow([i, t_us, int(present), *cells,
                                     "" if math.isnan(score) else f"{score:.4f}"])
                     n += 1
+                    bar.update(1)
                     n_present += present
                     if writer is not None:
                         writer.write(_annotate(rgb, i, score, box, present))
         finally:
+            bar.close()
             if writer is not None:
                 writer.release()
         if n == 0:

@@ -17,7 +17,7 @@ import json
 import time
 from pathlib import Path
 
-from spikefuse.cli.inputs import finite_float
+from spikefuse.cli.inputs import add_stall_timeout_argument, finite_float, reader_options
 from spikefuse.cli.outputs import check_output, mp4_writer, staged_outputs
 from spikefuse.snn.defaults import DEFAULT_FILTER_PRESET, FILTER_PRESETS
 
@@ -39,6 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="video frame rate (30)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     add_hfov_argument(parser)
+    add_stall_timeout_argument(parser)
 
 
 def add_filter_config_arguments(parser: argparse.ArgumentParser, config_flag: str = "--config"
@@ -227,11 +228,17 @@ def run(args: argparse.Namespace) -> int:
     if not args.video_fps > 0:
         raise ValueError("--video-fps must be > 0")
 
+    from spikefuse.cli.progress import announce_compile, progress_bar
+    from spikefuse.snn import kernels
+
+    quiet = getattr(args, "quiet", False)
     kwargs = {} if args.sensor_size is None else {"sensor_size": tuple(args.sensor_size)}
+    kwargs.update(reader_options(src, args))
     with open_recording(src, **kwargs) as rec:
         preset = build_preset(args, rec.sensor_size)
         cfg = preset.config
         filt = StreamingFilter(cfg, path=args.path, return_maps=video_path is not None)
+        announce_compile("the filter's", kernels, quiet=quiet)
         filt.warm_up()  # compile the kernels before timing (numba caches them on disk)
         note = apply_hfov(args, rec)
         if note is not None:
@@ -240,7 +247,13 @@ def run(args: argparse.Namespace) -> int:
         n = n_found = 0
         busy = 0.0
         start = time.perf_counter()
-        with staged_outputs(out_path, video_path) as (tmp_csv, tmp_video):
+        t_first, t_last = rec.events.t_first_us, rec.events.t_last_us
+        total = None if t_first is None else (t_last - t_first) // cfg.epoch_us + 1
+        if total is not None and args.max_epochs is not None:
+            total = min(total, args.max_epochs)
+        bar = progress_bar(total=total, desc="filter", unit="epoch", quiet=quiet)
+        with staged_outputs(out_path, video_path, overwrite=args.overwrite) as (tmp_csv,
+                                                                                tmp_video):
             writer = None
             if tmp_video is not None:
                 from spikefuse.snn.viz import layers_panel
@@ -258,6 +271,7 @@ def run(args: argparse.Namespace) -> int:
                         res = filt.end_epoch(v_h, v_v, depth)
                         busy += time.perf_counter() - t0
                         n += 1
+                        bar.update(1)
                         found = preset.found(res)
                         n_found += found
                         table.writerow([ep.t_end_us, repr(float(res.position[0])),
@@ -269,6 +283,7 @@ def run(args: argparse.Namespace) -> int:
                         if args.max_epochs is not None and n >= args.max_epochs:
                             break
             finally:
+                bar.close()
                 if writer is not None:
                     writer.release()
         wall = time.perf_counter() - start
@@ -276,6 +291,7 @@ def run(args: argparse.Namespace) -> int:
     found = f"found in {n_found / n:.1%}" if n else "no epoch (the input holds no events)"
     print(f"{src.name}: {n} epochs of {cfg.epoch_us} µs, {found}, "
           f"self-velocity from {v_source}")
-    print(f"filter: {rate:,.0f} outputs/s (filter only), {wall:.2f} s in all")
+    speed = f"{rate:,.0f} outputs/s (filter only)" if n else "no outputs"
+    print(f"filter: {speed}, {wall:.2f} s in all")
     print(f"wrote {out_path}" + (f" and {video_path}" if video_path is not None else ""))
     return 0

@@ -62,3 +62,40 @@ def latency_ms_or_measured(text: str) -> float | None:
     except argparse.ArgumentTypeError:
         raise argparse.ArgumentTypeError(f"must be a latency in ms or {MEASURED!r}; got "
                                          f"{text!r}") from None
+
+
+DEFAULT_STALL_TIMEOUT_S = 10.0
+"""The commands' default ``--stall-timeout-s``: an AEDAT4 decoder silent this long is stopped
+(the library's own default, for huge files without a data table, is longer)."""
+
+
+def add_stall_timeout_argument(parser) -> None:
+    """``--stall-timeout-s`` of the commands that read AEDAT4 (read by :func:`reader_options`)."""
+    parser.add_argument("--stall-timeout-s", type=finite_float, default=DEFAULT_STALL_TIMEOUT_S,
+                        metavar="S",
+                        help="AEDAT4 inputs: stop the decoder (a damaged file) after this many "
+                             f"seconds without progress ({DEFAULT_STALL_TIMEOUT_S:g}; raise it "
+                             "for a huge file without a data table)")
+
+
+def reader_options(src: str | Path, args) -> dict:
+    """Reader keyword arguments from the input options every reading command has.
+
+    Args:
+        src: the input path.
+        args: parsed options (``stall_timeout_s``, when the command has it).
+
+    Returns:
+        ``{"stall_timeout_s": S}`` for an ``.aedat4`` input, else ``{}``.
+
+    Raises:
+        ValueError: for a ``--stall-timeout-s`` that is not positive.
+    """
+    timeout = getattr(args, "stall_timeout_s", None)
+    if timeout is None:
+        return {}
+    if not timeout > 0:
+        raise ValueError(f"--stall-timeout-s must be > 0; got {timeout:g}")
+    if Path(src).suffix.lower() != ".aedat4":
+        return {}
+    return {"stall_timeout_s": float(timeout)}

@@ -6,12 +6,15 @@ import argparse
 import json
 import math
 
+from spikefuse.cli.inputs import add_stall_timeout_argument
+
 HELP = "show duration, events, rate, sensor size and streams of a recording"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("path", help="recording: .h5, .aedat4, .npy/.npz, RPG folder or video")
     parser.add_argument("--json", action="store_true", help="print the facts as JSON")
+    add_stall_timeout_argument(parser)
     parser.add_argument("--max-frames", type=int, default=None,
                         help="videos only: emulate events for at most this many frames")
 
@@ -46,12 +49,13 @@ def _json_safe(value):
 
 
 def run(args: argparse.Namespace) -> int:
-    from spikefuse.cli.inputs import video_reader_options
+    from spikefuse.cli.inputs import reader_options, video_reader_options
     from spikefuse.events import open_recording
 
     if args.max_frames is not None and args.max_frames < 1:
         raise ValueError("--max-frames must be ≥ 1")
     kwargs = video_reader_options(args.path, max_frames=("--max-frames", args.max_frames))
+    kwargs.update(reader_options(args.path, args))
     with open_recording(args.path, **kwargs) as rec:
         summary = {"path": str(args.path), **rec.summary()}
     if args.json:

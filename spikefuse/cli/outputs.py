@@ -1,10 +1,11 @@
 """Output files of the commands: checked before any work, written beside and renamed into place,
-so an interrupted command never leaves a half file under the name the user gave."""
+so an interrupted command never leaves a half file under the name the user gave; a new output is
+created exclusively (of two runs writing it the second fails) and the temporaries a killed run
+left are removed by the next run writing the same output (:mod:`spikefuse.events.staging`)."""
 
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -52,39 +53,60 @@ def check_output_folder(path: Path, what: str) -> Path:
 
 
 def temp_beside(path: Path) -> Path:
-    """A new empty temporary file in ``path``'s folder, with its suffix (rename it into place
-    with :func:`os.replace` when complete)."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.tmp-", suffix=path.suffix, dir=path.parent)
+    """A new empty temporary file in ``path``'s folder, with its suffix (publish it with
+    :func:`spikefuse.events.staging.publish` when complete). Temporaries that a killed run left
+    for the same output are removed first (:func:`~spikefuse.events.staging.remove_stale_temps`).
+    """
+    from spikefuse.events.staging import remove_stale_temps, temp_name
+
+    path = Path(path)
+    remove_stale_temps(path)
+    tmp = temp_name(path)
+    fd = os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)  # the umask applies
     os.close(fd)
-    os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; an output gets the usual mode
-    return Path(tmp)
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
+    return tmp
 
 
 @contextmanager
-def staged_outputs(*paths: Path | None) -> Iterator[list[Path | None]]:
-    """Temporary files beside each output (``None`` stays ``None``), renamed into place when the
+def staged_outputs(*paths: Path | None, overwrite: bool = True) -> Iterator[list[Path | None]]:
+    """Temporary files beside each output (``None`` stays ``None``), moved into place when the
     block ends normally and deleted when it raises, so no half file is left under a final name.
 
     Args:
         *paths: final output paths, or ``None`` for outputs not asked for.
+        overwrite: replace outputs that exist when the block ends; when false each is created
+            exclusively, so of two runs writing the same new output the second fails.
 
     Yields:
         The temporary paths, in the same order.
+
+    Raises:
+        ValueError: when ``overwrite`` is false and an output appeared while writing (no output
+            of this block is then left behind).
     """
+    from spikefuse.events.staging import publish
+
     temps: list[Path | None] = []
+    done: list[Path] = []
     try:  # a later temporary failing to be made must not leave the earlier ones behind
         for p in paths:
             temps.append(None if p is None else temp_beside(Path(p)))
         yield temps
+        if not overwrite:
+            for final in paths:
+                if final is not None and Path(final).exists():
+                    raise ValueError(f"{final} was created by another run while this one was "
+                                     "writing; nothing was written (pass --overwrite to "
+                                     "replace it)")
         for tmp, final in zip(temps, paths, strict=True):
             if tmp is not None:
-                os.replace(tmp, final)
+                publish(tmp, Path(final), overwrite)
+                done.append(Path(final))
+    except BaseException:
+        if not overwrite:
+            for final in done:  # this run's own new files: all or none
+                Path(final).unlink(missing_ok=True)
+        raise
     finally:
         for tmp in temps:
             if tmp is not None and tmp.exists():

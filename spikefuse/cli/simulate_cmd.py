@@ -14,7 +14,6 @@ import argparse
 import os
 import sys
 import time
-import uuid
 from pathlib import Path
 
 from spikefuse.cli.inputs import finite_float
@@ -135,11 +134,15 @@ class Mp4Writer:
     """
 
     def __init__(self, path: str | Path, fps: float, overwrite: bool = False):
+        from spikefuse.events.staging import remove_stale_temps, temp_name
+
         self.path = Path(path)
         if self.path.exists() and not overwrite:
             raise ValueError(f"{self.path} exists; pass --overwrite to replace it")
         self.fps = float(fps)
-        self._tmp = self.path.parent / f".{self.path.stem}.{uuid.uuid4().hex[:8]}.tmp.mp4"
+        self.overwrite = bool(overwrite)
+        remove_stale_temps(self.path)
+        self._tmp = temp_name(self.path, ".mp4")
         self._writer = None
         self.frames = 0
 
@@ -160,9 +163,11 @@ class Mp4Writer:
         """Finishes the video; returns its path (``None`` when no frame was written)."""
         if self._writer is None:
             return None
+        from spikefuse.events.staging import publish
+
         self._writer.release()
         self._writer = None
-        os.replace(self._tmp, self.path)
+        publish(self._tmp, self.path, self.overwrite)
         return self.path
 
     def abort(self) -> None:
@@ -174,6 +179,63 @@ class Mp4Writer:
             self._tmp.unlink()
         except FileNotFoundError:
             pass
+
+
+SIM_KERNEL_MODULES = ("spikefuse.sim.render", "spikefuse.sim.drone", "spikefuse.events.emulate")
+"""The modules of the simulator's numba kernels (compiled on the first run, then cached)."""
+
+
+def warm_up(cfg, quiet: bool = False) -> float:
+    """Compiles the simulator's kernels before a timed run when numba has not cached them.
+
+    Announces the compile on stderr (unless ``quiet``) and simulates a tiny run in memory
+    (the same world, 64×48 px, 0.05 s), so the real run's progress bar and its per-second
+    figure measure simulation, not the one-off compile.
+
+    Args:
+        cfg: the run's :class:`~spikefuse.sim.simulate.SimConfig`.
+        quiet: say nothing.
+
+    Returns:
+        The seconds spent compiling (0 when every kernel was cached).
+    """
+    import importlib
+
+    from spikefuse.cli.progress import announce_compile
+    from spikefuse.sim.simulate import load_sim_config, simulate
+
+    modules = [importlib.import_module(m) for m in SIM_KERNEL_MODULES]
+    if not announce_compile("the simulator's", *modules, quiet=quiet):
+        return 0.0
+    t0 = time.perf_counter()
+    tiny = load_sim_config((), base=cfg, seconds=min(cfg.seconds, 0.05), width=64, height=48)
+    simulate(tiny, None, progress=False)
+    return time.perf_counter() - t0
+
+
+def check_run_size(cfg, memory_bytes: int | None = None) -> None:
+    """Refuses a run whose schedules alone (one int64 per epoch, frame, IMU sample and control
+    tick) would not fit in this machine's memory, before anything is written.
+
+    Args:
+        cfg: the run's settings (``seconds``, ``epoch_us``, ``fps``, ``control_hz``, ``imu``).
+        memory_bytes: the memory to compare with (default: this machine's physical memory).
+
+    Raises:
+        ValueError: naming ``--seconds`` and the sizes.
+    """
+    if memory_bytes is None:
+        try:
+            memory_bytes = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+        except (ValueError, OSError, AttributeError):
+            return
+    rates = (1e6 / cfg.epoch_us, cfg.fps, cfg.control_hz, cfg.imu.gyro_rate_hz,
+             cfg.imu.accel_rate_hz, cfg.depth.fps)
+    need = 8.0 * 4 * cfg.seconds * sum(float(r) for r in rates)  # a few arrays of each
+    if need > memory_bytes:
+        raise ValueError(f"--seconds {cfg.seconds:g}: the run's schedules alone would need "
+                         f"{need / 1e9:,.0f} GB of memory, more than this machine's "
+                         f"{memory_bytes / 1e9:,.0f} GB; simulate fewer seconds")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -195,18 +257,28 @@ def run(args: argparse.Namespace) -> int:
     if args.seed is not None and args.seed < 0:
         raise ValueError(f"--seed must be ≥ 0; got {args.seed}")
     cfg = config_from_args(args)
+    check_run_size(cfg)
+    quiet = bool(getattr(args, "quiet", False))
+    show = not (args.no_progress or quiet)
+    compile_s = warm_up(cfg, quiet)
     video = Mp4Writer(video_path, cfg.fps, overwrite=args.overwrite) if video_path else None
     stats: dict = {}
     start = time.perf_counter()
     try:
-        rec = simulate(cfg, out, progress=not args.no_progress, overwrite=args.overwrite,
+        rec = simulate(cfg, out, progress=show, overwrite=args.overwrite,
                        on_frame=video, stats=stats,
                        compression=None if args.compression == "none" else args.compression)
     except BaseException:
         if video is not None:
             video.abort()
         raise
-    written_video = video.close() if video is not None else None
+    try:
+        written_video = video.close() if video is not None else None
+    except BaseException:
+        rec.close()
+        if not args.overwrite:  # this run's new recording: all outputs or none
+            out.unlink(missing_ok=True)
+        raise
     elapsed = time.perf_counter() - start
     with rec:
         n_events = rec.num_events
@@ -215,7 +287,8 @@ def run(args: argparse.Namespace) -> int:
     per_s = (elapsed - setup) / cfg.seconds
     print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB): {n_events} events, {n_frames} "
           f"frames, {stats.get('renders', 0)} renders, {cfg.seconds:g} s simulated in "
-          f"{elapsed:.1f} s ({setup:.1f} s world set-up, then {per_s:.2f} s per simulated s)")
+          f"{elapsed:.1f} s ({setup:.1f} s world set-up, then {per_s:.2f} s per simulated s)"
+          + (f"; {compile_s:.1f} s compiling before, not counted" if compile_s else ""))
     if written_video is not None:
         print(f"wrote {written_video}")
     print(f"settings: world={cfg.world} trajectory={cfg.trajectory.kind} "

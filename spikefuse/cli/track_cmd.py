@@ -33,7 +33,7 @@ from spikefuse.cli.filter_cmd import (
     apply_hfov,
     build_preset,
 )
-from spikefuse.cli.inputs import finite_float
+from spikefuse.cli.inputs import add_stall_timeout_argument, finite_float
 from spikefuse.cli.outputs import check_output, mp4_writer, staged_outputs
 
 if TYPE_CHECKING:
@@ -125,6 +125,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-frames", type=int, default=None, help="video input: frames read")
     add_filter_config_arguments(parser, "--filter-config")
     add_hfov_argument(parser)
+    add_stall_timeout_argument(parser)
     parser.add_argument("--out", default=None,
                         help="output CSV (default: <input name>.track.csv here)")
     parser.add_argument("--video", default=None,
@@ -152,7 +153,7 @@ def fusion_config(args: argparse.Namespace) -> FusionConfig:
 
 
 def _open_input(args: argparse.Namespace):
-    from spikefuse.cli.inputs import video_reader_options
+    from spikefuse.cli.inputs import reader_options, video_reader_options
     from spikefuse.events import open_recording
     from spikefuse.events.video import VIDEO_SUFFIXES
 
@@ -164,6 +165,7 @@ def _open_input(args: argparse.Namespace):
                                   mode=("--event-mode", args.event_mode))
     if is_video:
         kwargs["labels"] = "auto" if args.labels is None else args.labels
+    kwargs.update(reader_options(src, args))
     return open_recording(src, **kwargs)
 
 
@@ -281,15 +283,25 @@ def run(args: argparse.Namespace) -> int:
             sched_kwargs["period_us"] = int(round(args.cnn_period_ms * 1000))
         schedule = CnnSchedule(**sched_kwargs)
         if args.cnn_latency_ms is None:
+            from spikefuse.cli.progress import note
+
+            note("measuring the detector's latency on this host…",
+                 getattr(args, "quiet", False))
             latency_ms = detector.measure_latency_ms(rec.sensor_size)
             how = "measured on this host"
         else:
             latency_ms, how = float(args.cnn_latency_ms), "given"
         snn_lat = None if args.snn_latency_ms is None else int(round(args.snn_latency_ms * 1e3))
+        from spikefuse.cli.progress import announce_compile, progress_bar
+        from spikefuse.snn import kernels
+
+        quiet = getattr(args, "quiet", False)
+        announce_compile("the filter's", kernels, quiet=quiet)
         result = track_recording(rec, preset, detector, int(round(latency_ms * 1000)), fusion,
                                  schedule, snn_lat, args.radius_px,
-                                 follow_rotation=args.follow_rotation)
-        with staged_outputs(out_path, video_path) as (tmp_csv, tmp_video):
+                                 follow_rotation=args.follow_rotation, progress=not quiet)
+        with staged_outputs(out_path, video_path, overwrite=args.overwrite) as (tmp_csv,
+                                                                                tmp_video):
             with tmp_csv.open("w", newline="") as fh:
                 table = csv.writer(fh)
                 table.writerow(CSV_COLUMNS)
@@ -306,8 +318,10 @@ def run(args: argparse.Namespace) -> int:
             if tmp_video is not None:
                 fps = float((rec.provenance or {}).get("fps", 30.0) or 30.0)
                 writer = mp4_writer(tmp_video, fps, rec.sensor_size, video_path)
+                n_video = len(rec.frames) if rec.frames is not None else None
                 try:
-                    for img in _annotated_frames(rec, result, fps):
+                    for img in progress_bar(_annotated_frames(rec, result, fps), total=n_video,
+                                            desc="video", unit="frame", quiet=quiet):
                         writer.write(img)
                 finally:
                     writer.release()

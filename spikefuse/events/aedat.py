@@ -61,6 +61,7 @@ _WRITE_BATCH = 100_000  # events per dv.EventStore handed to the writer
 _LZ4_MAGIC = b"\x04\x22\x4d\x18"
 _ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
 _LZ4_BLOCK_MAX = {4: 1 << 16, 5: 1 << 18, 6: 1 << 20, 7: 1 << 22}
+_MAX_TABLE_DECODE = 8 << 20  # the data table is decoded in the check up to this size (bytes)
 _COMPRESSIONS = {"none": 0, "lz4": 1, "lz4_high": 2, "zstd": 3, "zstd_high": 4}
 _RAW_EVENT = np.dtype([("t", "<i8"), ("x", "<i2"), ("y", "<i2"), ("p", "i1")])
 _RAW_IMU = np.dtype([("t", "<i8"), ("acc", "<f4", (3,)), ("gyro", "<f4", (3,))])
@@ -162,8 +163,14 @@ def check_aedat4_container(path: str | Path) -> dict:
             pos += 8 + n
             n_packets += 1
         if table_pos >= 0:
-            _check_payload(f, table_pos, size - table_pos, compression, "FTAB",
-                           f"{src}: the data table at byte {table_pos}")
+            what = f"{src}: the data table at byte {table_pos}"
+            _check_payload(f, table_pos, size - table_pos, compression, "FTAB", what)
+            if compression in (1, 2) and size - table_pos <= _MAX_TABLE_DECODE:
+                f.seek(table_pos)
+                table = _lz4_frames_decode(f.read(size - table_pos), what)
+                if len(table) < 12 or table[8:12] != b"FTAB":  # size-prefixed flatbuffer
+                    raise ValueError(f"{what}: does not decode to a data table; the file is "
+                                     "corrupt")
     return {"compression": compression, "data_table_position": table_pos, "streams": streams,
             "packets": n_packets}
 
@@ -237,6 +244,101 @@ def _check_payload(f, start: int, n: int, compression: int, ident: str, what: st
         head = f.read(12)
         if len(head) < 12 or head[8:12] != ident.encode("ascii", "replace")[:4]:
             raise ValueError(f"{what}: not a {ident!r} flatbuffer; the file is corrupt")
+
+
+def _lz4_frames_decode(data: bytes, what: str, limit: int = 64 << 20) -> bytes:
+    """Decompresses LZ4 frame(s) (pure Python; for the small data table, which dv-processing
+    reads first and on whose damaged content it hangs).
+
+    Args:
+        data: the frames.
+        what: the start of an error message.
+        limit: the most bytes to produce.
+
+    Returns:
+        The decompressed bytes.
+
+    Raises:
+        ValueError: on broken framing or a block that does not decode (the file is corrupt).
+    """
+    bad = ValueError(f"{what}: its LZ4 data does not decode; the file is corrupt")
+    out = bytearray()
+    pos, end = 0, len(data)
+    while pos < end:
+        if data[pos:pos + 4] != _LZ4_MAGIC or pos + 7 > end:
+            raise bad
+        flags = data[pos + 4]
+        pos += 7 + (8 if flags & 0x08 else 0) + (4 if flags & 0x01 else 0)
+        block_crc = 4 if flags & 0x10 else 0
+        while True:
+            if pos + 4 > end:
+                raise bad
+            (block,) = struct.unpack_from("<I", data, pos)
+            pos += 4
+            if block == 0:
+                pos += 4 if flags & 0x04 else 0
+                break
+            n = block & 0x7FFFFFFF
+            if pos + n > end:
+                raise bad
+            if block & 0x80000000:
+                out += data[pos:pos + n]
+            else:
+                _lz4_block_decode(data, pos, pos + n, out, limit, bad)
+            if len(out) > limit:
+                raise bad
+            pos += n + block_crc
+    return bytes(out)
+
+
+def _lz4_block_decode(data: bytes, i: int, end: int, out: bytearray, limit: int,
+                      bad: ValueError) -> None:
+    """Appends one LZ4 block's output to ``out`` (matches may reach into earlier blocks)."""
+    while True:
+        if i >= end:
+            raise bad
+        token = data[i]
+        i += 1
+        n_lit = token >> 4
+        if n_lit == 15:
+            while True:
+                if i >= end:
+                    raise bad
+                b = data[i]
+                i += 1
+                n_lit += b
+                if b != 255:
+                    break
+        if i + n_lit > end:
+            raise bad
+        out += data[i:i + n_lit]
+        i += n_lit
+        if i == end:
+            return  # the last sequence has literals only
+        if i + 2 > end:
+            raise bad
+        offset = data[i] | (data[i + 1] << 8)
+        i += 2
+        if offset == 0 or offset > len(out):
+            raise bad
+        n_match = (token & 15) + 4
+        if token & 15 == 15:
+            while True:
+                if i >= end:
+                    raise bad
+                b = data[i]
+                i += 1
+                n_match += b
+                if b != 255:
+                    break
+        if len(out) + n_match > limit:
+            raise bad
+        start = len(out) - offset
+        if offset >= n_match:
+            out += out[start:start + n_match]
+        else:  # overlapping copy: the pattern repeats
+            for k in range(n_match):
+                out.append(out[start + k])
 
 
 def _check_lz4(f, start: int, n: int, what: str) -> None:
@@ -482,8 +584,8 @@ def _run_isolated(path: Path, dv_path: str, stream: str | None, out: Path,
                 proc.wait()
                 raise ValueError(
                     f"{path}: dv-processing made no progress for {stall_timeout_s:g} s and was "
-                    "stopped; the file is probably corrupt (raise stall_timeout_s for a huge "
-                    "file without a data table)"
+                    "stopped; the file is probably corrupt (for a huge file without a data "
+                    "table raise --stall-timeout-s, stall_timeout_s in Python)"
                 )
     finally:
         if proc.poll() is None:
@@ -695,7 +797,7 @@ def write_aedat4(recording, path: str | Path, *, overwrite: bool = False,
     comp = dv.CompressionType(_COMPRESSIONS[key])
     name = camera_name or recording.provenance.get("device") or "spikefuse"
     dropped_streams(recording, ("imu", "frames"), "AEDAT4")
-    with atomic_output(path, suffix=".aedat4") as tmp:
+    with atomic_output(path, suffix=".aedat4", overwrite=overwrite) as tmp:
         _write_with_dv(dv, recording, tmp, str(name), comp)
     return path
 

@@ -65,6 +65,7 @@ by the reader — so a file changed between the two (or while a recording is ope
 from __future__ import annotations
 
 import atexit
+import io
 import json
 import math
 import os
@@ -75,10 +76,9 @@ import sys
 import tempfile
 import threading
 import time
-import uuid
 import warnings
 from collections import OrderedDict
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -779,13 +779,102 @@ _OTHER_FORMATS = (".npz", ".npy", ".aedat4", ".mp4", ".avi", ".mov", ".mkv", ".c
 """Suffixes of other formats: an HDF5 file is never written under them."""
 
 
+class _GuardedFile(io.RawIOBase):
+    """The file libhdf5 writes through (h5py's ``fileobj`` driver), absorbing write errors.
+
+    libhdf5 does not survive a failed write: once a write has failed (a full disk), closing the
+    file fails too and releasing its objects afterwards crashes the process (SIGSEGV, seen with
+    h5py 3.16 / libhdf5 2.0). So a failing write is recorded here and reported to libhdf5 as
+    done; every later write is dropped, libhdf5 closes cleanly, and :meth:`check` raises the
+    recorded error for the writer to report (the temporary file is then deleted).
+
+    Args:
+        path: the new (temporary) file, created exclusively.
+        final: the output it becomes, named in the error.
+    """
+
+    def __init__(self, path: Path, final: Path):
+        super().__init__()
+        self.path = Path(path)
+        self.final = Path(final)
+        self._f = open(self.path, "x+b", buffering=0)  # noqa: SIM115 - closed by close()
+        self.error: OSError | None = None
+
+    def readable(self) -> bool:
+        return True
+
+    def writable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def readinto(self, b) -> int:
+        return self._f.readinto(b)
+
+    def write(self, b) -> int:
+        n = memoryview(b).nbytes
+        if self.error is None:
+            try:
+                view = memoryview(b).cast("B")
+                done = 0
+                while done < n:
+                    done += self._f.write(view[done:])
+            except OSError as exc:
+                self.error = exc
+        return n
+
+    def seek(self, offset: int, whence: int = 0) -> int:
+        return self._f.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self._f.tell()
+
+    def truncate(self, size: int | None = None) -> int:
+        if self.error is None:
+            try:
+                return self._f.truncate(size)
+            except OSError as exc:
+                self.error = exc
+        return self._f.tell() if size is None else size
+
+    def flush(self) -> None:
+        pass
+
+    def sync(self) -> None:
+        """Forces the written bytes to disk (``fsync``); a failure is recorded and raised."""
+        try:
+            os.fsync(self._f.fileno())
+        except OSError as exc:
+            self.error = self.error or exc
+        self.check()
+
+    def check(self) -> None:
+        """Raises the first write error, if any.
+
+        Raises:
+            OSError: its errno kept, naming the file.
+        """
+        if self.error is not None:
+            exc = self.error
+            raise OSError(exc.errno, f"cannot write {self.final}: {exc.strerror or exc}; "
+                                     "nothing was written")
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self._f.close()
+        super().close()
+
+
 class Hdf5RecordingWriter:
     """Writes a recording to the project's HDF5 format piece by piece, in bounded memory.
 
     The file is written under a temporary name in the target's folder
-    (``.<name>.<random>.tmp``) and renamed onto ``path`` only by :meth:`close`, so an interrupted
-    write never leaves a half file under the target name; leaving a ``with`` block on an
-    exception (or calling :meth:`abort`) deletes the temporary file.
+    (``.<name>.tmp-<pid>-<random>.h5``, :mod:`spikefuse.events.staging`) and moved onto
+    ``path`` only by :meth:`close`, so an interrupted write never leaves a half file under the
+    target name; leaving a ``with`` block on an exception (or calling :meth:`abort`) deletes the
+    temporary file, and the next writer of ``path`` removes those of killed runs. A new
+    ``path`` is created exclusively: of two writers of the same new file the second fails.
 
     Events are buffered up to ``chunk_events`` and written in whole chunks; the time index is
     built as they arrive. Depth maps and frames can be appended one at a time; the other streams
@@ -868,10 +957,19 @@ class Hdf5RecordingWriter:
             raise ValueError(f"{self.path} exists; pass overwrite=True to replace it")
         if not self.path.parent.is_dir():
             raise ValueError(f"{self.path}: the folder {self.path.parent} does not exist")
-        self._tmp = self.path.parent / f".{self.path.name}.{uuid.uuid4().hex[:12]}.tmp"
+        from spikefuse.events.staging import remove_stale_temps, temp_name
+
+        remove_stale_temps(self.path)
+        self._tmp = temp_name(self.path)
         try:
-            self._file = h5py.File(self._tmp, "x", track_order=False)
+            self._io = _GuardedFile(self._tmp, self.path)
+        except OSError as exc:
+            raise ValueError(f"{self.path}: cannot create {self._tmp}: {exc}") from exc
+        try:
+            self._file = h5py.File(self._io, "w", track_order=False)
         except Exception as exc:
+            self._io.close()
+            self._tmp.unlink(missing_ok=True)
             raise ValueError(f"{self.path}: cannot create {self._tmp}: {exc}") from exc
         self._closed = False
         try:
@@ -922,6 +1020,7 @@ class Hdf5RecordingWriter:
 
     def _create_stream(self, name: str) -> h5py.Group:
         self._check_open()
+        self._io.check()
         if name in self._streams_set:
             raise ValueError(f"{self.path}: {name} was already written")
         self._streams_set.add(name)
@@ -973,6 +1072,7 @@ class Hdf5RecordingWriter:
         self._pending_n += ev.size
         if self._pending_n >= self._chunk:
             self._flush_events(final=False)
+        self._io.check()
 
     def _extend_index(self, t: np.ndarray, t_last: int) -> None:
         t0, iu = self._t_index0, self._index_us
@@ -1197,6 +1297,7 @@ class Hdf5RecordingWriter:
         ds.resize((n + 1,) + value.shape)
         ds[n] = value
         state["t"].append(t_us)
+        self._io.check()
 
     # -- finishing ------------------------------------------------------------------------------
 
@@ -1207,8 +1308,9 @@ class Hdf5RecordingWriter:
             The target path.
 
         Raises:
-            ValueError: when the target appeared meanwhile and ``overwrite`` is false (the
-                finished file is then left under its temporary name, given in the message).
+            ValueError: when the target appeared meanwhile and ``overwrite`` is false (another
+                run's file is never replaced; this one's is deleted).
+            OSError: when the file could not be written (e.g. a full disk); nothing is left.
         """
         if self._closed:
             return self.path
@@ -1225,16 +1327,18 @@ class Hdf5RecordingWriter:
             self._file.flush()
             self._file.close()
             self._closed = True
-            with open(self._tmp, "rb") as fh:
-                os.fsync(fh.fileno())
+            self._io.check()
+            self._io.sync()
+            self._io.close()
         except BaseException:
             self.abort()
             raise
-        if self.path.exists() and not self.overwrite:
-            raise ValueError(
-                f"{self.path} appeared while writing; the recording was left in {self._tmp}"
-            )
-        os.replace(self._tmp, self.path)
+        from spikefuse.events.staging import publish
+
+        try:
+            publish(self._tmp, self.path, self.overwrite)
+        finally:
+            self._tmp.unlink(missing_ok=True)
         return self.path
 
     def abort(self) -> None:
@@ -1245,6 +1349,9 @@ class Hdf5RecordingWriter:
                 self._file.close()
             except Exception:  # closing a broken file must not hide the original error
                 pass
+        io = getattr(self, "_io", None)
+        if io is not None:
+            io.close()
         try:
             self._tmp.unlink()
         except FileNotFoundError:
@@ -1267,25 +1374,40 @@ class Hdf5RecordingWriter:
                 pass
 
 
-def _copy_events(source, writer: Hdf5RecordingWriter, block_us: int) -> None:
-    """Appends every event of ``source`` to ``writer`` in bounded memory."""
+def _copy_events(source, writer: Hdf5RecordingWriter, block_us: int,
+                 progress: Callable[[int, int], None] | None = None) -> None:
+    """Appends every event of ``source`` to ``writer`` in bounded memory, calling
+    ``progress(events copied, events in all)`` after each block."""
+    total = int(source.num_events)
+
+    def done() -> None:
+        if progress is not None:
+            progress(writer.num_events, total)
+
     if isinstance(source, ArrayEventSource):
-        writer.append_events(source.read_all())
+        events = source.read_all()
+        step = max(writer._chunk * 8, 1)
+        for a in range(0, events.size, step):
+            writer.append_events(events[a:a + step])
+            done()
         return
     if isinstance(source, Hdf5EventSource):
         for block in source.iter_blocks():
             writer.append_events(block)
+            done()
         return
     if source.num_events == 0:
         return
     for ep in source.iter_epochs(block_us, source.t_first_us, source.t_last_us):
         writer.append_events(ep.events)
+        done()
 
 
 def _write_recording(
-    recording: Recording, writer: Hdf5RecordingWriter, block_us: int, frames: str
+    recording: Recording, writer: Hdf5RecordingWriter, block_us: int, frames: str,
+    progress: Callable[[int, int], None] | None = None,
 ) -> None:
-    _copy_events(recording.events, writer, block_us)
+    _copy_events(recording.events, writer, block_us, progress)
     if recording.imu is not None:
         writer.set_imu(recording.imu)
     if recording.self_velocity is not None:
@@ -1325,6 +1447,7 @@ def write_hdf5(
     index_us: int = DEFAULT_INDEX_US,
     frames: str = "embed",
     block_us: int = DEFAULT_CONVERT_BLOCK_US,
+    progress: Callable[[int, int], None] | None = None,
 ) -> Path:
     """Writes a whole recording to the project's HDF5 format.
 
@@ -1344,13 +1467,17 @@ def write_hdf5(
             the video the frames come from, which must be a video-backed series) or ``"drop"``.
         block_us: time window (µs) for copying events from sources that are neither in memory
             nor HDF5.
+        progress: called as ``progress(events written, events in all)`` after each block of
+            events (e.g. a progress bar's update).
 
     Returns:
         The written path.
 
     Raises:
-        ValueError: when ``path`` exists and ``overwrite`` is false, or the recording is
-            invalid; no file is left under ``path`` then.
+        ValueError: when ``path`` exists and ``overwrite`` is false (also when another writer
+            created it meanwhile), or the recording is invalid; no file is left under ``path``
+            then.
+        OSError: when the file cannot be written (e.g. a full disk); nothing is left.
     """
     if not isinstance(recording, Recording):
         raise ValueError(f"write_hdf5 expects a Recording; got {type(recording).__name__}")
@@ -1367,7 +1494,7 @@ def write_hdf5(
         index_us=index_us,
         provenance=recording.provenance,
     ) as writer:
-        _write_recording(recording, writer, block_us, frames)
+        _write_recording(recording, writer, block_us, frames, progress)
     return writer.path
 
 
@@ -1379,6 +1506,7 @@ def convert_to_hdf5(
     epoch_us: int = DEFAULT_CONVERT_BLOCK_US,
     compression: str | None = DEFAULT_COMPRESSION,
     frames: str = "embed",
+    progress: Callable[[int, int], None] | None = None,
     **reader_kwargs,
 ) -> Path:
     """Converts any supported recording to the project's HDF5 format in bounded memory.
@@ -1396,6 +1524,8 @@ def convert_to_hdf5(
         epoch_us: window (µs) in which events are copied from non-HDF5 sources.
         compression: output compression (see :func:`write_hdf5`).
         frames: ``"embed"``, ``"reference"`` or ``"drop"`` (see :func:`write_hdf5`).
+        progress: called as ``progress(events written, events in all)`` (see
+            :func:`write_hdf5`).
         **reader_kwargs: options for the input's reader (e.g. ``sensor_size`` for DSEC).
 
     Returns:
@@ -1433,7 +1563,7 @@ def convert_to_hdf5(
         )
         return write_hdf5(
             recording, out, overwrite=overwrite, compression=compression, frames=frames,
-            block_us=epoch_us,
+            block_us=epoch_us, progress=progress,
         )
     finally:
         rec.close()

@@ -42,7 +42,7 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
+import re
 import warnings
 import zipfile
 from collections.abc import Iterator
@@ -55,6 +55,7 @@ import numpy as np
 from spikefuse.events.recording import CameraIntrinsics, GroundTruth, ImuData, Recording
 from spikefuse.events.series import SampleHoldSeries
 from spikefuse.events.types import (
+    DEFAULT_EPOCH_US,
     EVENT_DTYPE,
     as_events,
     check_sensor_size,
@@ -132,21 +133,27 @@ def check_output_path(path: str | Path, overwrite: bool, *, suffixes: tuple[str,
 
 
 @contextmanager
-def atomic_output(path: Path, *, suffix: str | None = None) -> Iterator[Path]:
-    """Yields a temporary file path beside ``path`` and renames it onto ``path`` when the block
-    succeeds; removes it when the block fails, leaving any old ``path`` untouched.
+def atomic_output(path: Path, *, suffix: str | None = None, overwrite: bool = True
+                  ) -> Iterator[Path]:
+    """Yields a temporary file path beside ``path`` and moves it onto ``path`` when the block
+    succeeds; removes it when the block fails, leaving any old ``path`` untouched. Temporaries a
+    killed run left for ``path`` are removed first (:mod:`spikefuse.events.staging`).
 
     Args:
         path: the final file.
         suffix: the temporary file's suffix (default ``path``'s), for writers that insist on one.
+        overwrite: replace a ``path`` that exists when the block ends; when false ``path`` is
+            created exclusively (``ValueError`` if another writer made it meanwhile).
     """
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.tmp-", suffix=suffix or path.suffix,
-                               dir=path.parent)
-    os.close(fd)
-    tmp_path = Path(tmp)
+    from spikefuse.events.staging import publish, remove_stale_temps, temp_name
+
+    path = Path(path)
+    remove_stale_temps(path)
+    tmp_path = temp_name(path, suffix)
+    os.close(os.open(tmp_path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))
     try:
         yield tmp_path
-        os.replace(tmp_path, path)
+        publish(tmp_path, path, overwrite)
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
@@ -248,10 +255,8 @@ def frame_at(values: Any, i: int, source: str) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 
 
-def _read_npy(fp, n_bytes: int, source: str, *, drain: bool = False) -> np.ndarray:
-    """Reads one ``.npy`` stream of ``n_bytes`` bytes from ``fp`` (a file or zip member).
-
-    ``drain`` reads ``fp`` to its end afterwards, so a zip member's CRC is verified.
+def _npy_header(fp, n_bytes: int, source: str) -> tuple[tuple, bool, np.dtype, int]:
+    """Reads and checks a ``.npy`` header: ``(shape, fortran_order, dtype, data offset)``.
 
     Raises:
         ValueError: on a bad magic string, an unreadable header, an object dtype, or fewer data
@@ -275,14 +280,28 @@ def _read_npy(fp, n_bytes: int, source: str, *, drain: bool = False) -> np.ndarr
         raise ValueError(f"{source}: holds Python objects (dtype {dtype}); refusing to unpickle")
     if dtype.itemsize == 0 and math.prod(shape) > 0:
         raise ValueError(f"{source}: zero-size dtype {dtype}")
-    count = math.prod(shape)
-    n_data = count * dtype.itemsize
+    n_data = math.prod(shape) * dtype.itemsize
     available = n_bytes - header_end
     if n_data > available:
         raise ValueError(
             f"{source}: truncated: the header announces {shape} {dtype} ({n_data} bytes) but only "
             f"{max(available, 0)} bytes follow it"
         )
+    return shape, fortran, dtype, header_end
+
+
+def _read_npy(fp, n_bytes: int, source: str, *, drain: bool = False) -> np.ndarray:
+    """Reads one ``.npy`` stream of ``n_bytes`` bytes from ``fp`` (a file or zip member).
+
+    ``drain`` reads ``fp`` to its end afterwards, so a zip member's CRC is verified.
+
+    Raises:
+        ValueError: on a bad magic string, an unreadable header, an object dtype, or fewer data
+            bytes than the header announces.
+    """
+    shape, fortran, dtype, header_end = _npy_header(fp, n_bytes, source)
+    count = math.prod(shape)
+    n_data = count * dtype.itemsize
     buf = bytearray(n_data)
     view = memoryview(buf)
     got = 0
@@ -305,12 +324,182 @@ def _read_npy(fp, n_bytes: int, source: str, *, drain: bool = False) -> np.ndarr
         raise ValueError(f"{source}: cannot decode the array ({exc})") from None
 
 
-def _load_npy_file(path: Path) -> np.ndarray:
+NPY_BLOCK_EVENTS = 1 << 20
+"""Events a memory-mapped ``.npy`` source converts and checks at a time."""
+
+
+def _map_npy_file(path: Path) -> np.ndarray:
+    """A ``.npy`` file memory-mapped read-only (header checked first, no pickle).
+
+    Raises:
+        ValueError: naming the file, as :func:`_npy_header` does, or when it cannot be mapped.
+    """
     try:
         with open(path, "rb") as f:
-            return _read_npy(f, os.fstat(f.fileno()).st_size, str(path))
+            _npy_header(f, os.fstat(f.fileno()).st_size, str(path))
+        arr = np.load(path, mmap_mode="r", allow_pickle=False)
     except OSError as exc:
         raise ValueError(f"{path}: cannot read ({exc})") from None
+    except ValueError as exc:
+        if str(exc).startswith(str(path)):
+            raise
+        raise ValueError(f"{path}: cannot map the array ({exc})") from None
+    return arr
+
+
+class NpyEventSource:
+    """The events of a ``.npy`` file, memory-mapped and streamed block by block.
+
+    Nothing is read whole: construction makes one pass in blocks of ``block_events`` (dtype
+    conversion, time order, coordinates; the sensor size when it is not given), and epochs are
+    cut from blocks converted on demand, so memory holds about one block.
+
+    Args:
+        mapped: the structured 1-D event array, memory-mapped (``np.load(mmap_mode="r")``).
+        sensor_size: ``(W, H)`` px, or ``None`` to take ``(max x + 1, max y + 1)``.
+        source: the file, named in errors.
+        block_events: events converted at a time.
+
+    Raises:
+        ValueError: naming the file: missing fields, unsorted times, bad polarity, coordinates
+            outside the sensor, or no events to infer the sensor size from.
+    """
+
+    def __init__(self, mapped: np.ndarray, sensor_size: tuple[int, int] | None, source: str,
+                 block_events: int = NPY_BLOCK_EVENTS):
+        self._mm = mapped
+        self._source = source
+        self._block = max(int(block_events), 1)
+        self._n = int(mapped.shape[0])
+        self.sensor_size = self._scan(sensor_size)
+        self._t = mapped["t"]
+
+    def _scan(self, sensor_size) -> tuple[int, int]:
+        src = self._source
+        last_t = None
+        max_x = max_y = -1
+        for a in range(0, self._n, self._block):
+            try:
+                block = checked_events(self._range(a, min(a + self._block, self._n)),
+                                       sensor_size, src)
+            except ValueError as exc:  # the block's event numbers → the file's
+                raise ValueError(re.sub(r"at event (\d+)",
+                                        lambda m, a=a: f"at event {int(m.group(1)) + a}",
+                                        str(exc), count=1)) from None
+            if block.size == 0:
+                continue
+            if last_t is not None and int(block["t"][0]) < last_t:
+                raise ValueError(f"{src}: timestamps decrease at event {a}: "
+                                 f"t={int(block['t'][0])} µs after t={last_t} µs")
+            last_t = int(block["t"][-1])
+            max_x = max(max_x, int(block["x"].max()))
+            max_y = max(max_y, int(block["y"].max()))
+        if sensor_size is not None:
+            return sensor_size
+        if self._n == 0:
+            infer_sensor_size(empty_events(), src)  # raises, asking for sensor_size
+        return check_sensor_size((max_x + 1, max_y + 1))
+
+    @property
+    def num_events(self) -> int:
+        return self._n
+
+    @property
+    def t_first_us(self) -> int | None:
+        return int(self._t[0]) if self._n else None
+
+    @property
+    def t_last_us(self) -> int | None:
+        return int(self._t[-1]) if self._n else None
+
+    def _range(self, i0: int, i1: int) -> np.ndarray:
+        try:
+            out = as_events(np.array(self._mm[i0:i1]))
+        except ValueError as exc:
+            raise ValueError(f"{self._source}: {exc}") from None
+        self._release(i0, i1)
+        return out
+
+    def _release(self, i0: int, i1: int) -> None:
+        """Lets the kernel drop the mapped pages of events ``[i0, i1)`` from this process's
+        memory (they were copied; best effort, Linux ``madvise``)."""
+        import mmap
+
+        m = getattr(self._mm, "_mmap", None)
+        advice = getattr(mmap, "MADV_DONTNEED", None)
+        if m is None or advice is None or i1 <= i0:
+            return
+        size = self._mm.dtype.itemsize
+        base = int(getattr(self._mm, "offset", 0))
+        page = mmap.PAGESIZE
+        start = (base + i0 * size) // page * page
+        end = min((base + i1 * size) // page * page, len(m))
+        if end > start:
+            try:
+                m.madvise(advice, start, end - start)
+            except (OSError, ValueError):
+                pass
+
+    def _index_of(self, t_us: int) -> int:
+        """Index of the first event with ``t ≥ t_us`` (bisection on the mapped times: numpy's
+        ``searchsorted`` would copy the whole strided column)."""
+        lo, hi = 0, self._n
+        t = self._t
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if int(t[mid]) < t_us:
+                lo = mid + 1
+            else:
+                hi = mid
+        return lo
+
+    def read_time(self, t0_us: int, t1_us: int) -> np.ndarray:
+        """Events with ``t0_us ≤ t < t1_us`` (a copy in memory)."""
+        i0, i1 = self._index_of(int(t0_us)), self._index_of(int(t1_us))
+        return self._range(i0, max(i0, i1))
+
+    def read_all(self) -> np.ndarray:
+        """Every event, in memory (the whole file: prefer :meth:`iter_epochs`)."""
+        return self._range(0, self._n)
+
+    def iter_epochs(self, epoch_us: int = DEFAULT_EPOCH_US, t_start_us: int | None = None,
+                    t_end_us: int | None = None) -> Iterator:
+        """Consecutive epochs, empty ones included (the epochs of
+        :func:`spikefuse.events.epochs.iter_epochs` on the whole array), about
+        ``block_events`` events converted at a time."""
+        from spikefuse.events.epochs import _check_epoch_us
+        from spikefuse.events.epochs import iter_epochs as epochs_of
+
+        epoch_us = _check_epoch_us(epoch_us)
+        if t_start_us is None or t_end_us is None:
+            if self._n == 0:
+                return iter(())
+            t_start_us = self.t_first_us if t_start_us is None else t_start_us
+            t_end_us = self.t_last_us if t_end_us is None else t_end_us
+        t_start_us, t_end_us = int(t_start_us), int(t_end_us)
+        if t_end_us < t_start_us:
+            return iter(())
+        n_epochs = (t_end_us - t_start_us) // epoch_us + 1
+
+        def gen():
+            k = 0
+            while k < n_epochs:
+                e0 = t_start_us + k * epoch_us
+                i0 = self._index_of(e0)
+                target = i0 + self._block
+                if target >= self._n:
+                    k2 = n_epochs
+                else:  # the epochs before the target event's hold at most a block
+                    k2 = min(n_epochs, (int(self._t[target]) - t_start_us) // epoch_us)
+                    k2 = max(k2, k + 1)
+                e1 = t_start_us + k2 * epoch_us
+                i1 = self._index_of(e1)
+                block = self._range(i0, i1)
+                for ep in epochs_of(block, epoch_us, e0, e1 - 1):
+                    yield ep._replace(index=k + ep.index)
+                k = k2
+
+        return gen()
 
 
 class _NpzArchive:
@@ -383,8 +572,10 @@ def read_numpy(path: str | Path, *, sensor_size=None, key: str | None = None) ->
             structured array, else separate ``t``/``x``/``y``/``p`` arrays).
 
     Returns:
-        An in-memory :class:`~spikefuse.events.recording.Recording` (events converted to
-        :data:`~spikefuse.events.types.EVENT_DTYPE`; provenance ``source`` and ``format``).
+        A :class:`~spikefuse.events.recording.Recording` (events converted to
+        :data:`~spikefuse.events.types.EVENT_DTYPE`; provenance ``source`` and ``format``):
+        a ``.npy`` file's events stay on disk, memory-mapped and streamed epoch by epoch
+        (:class:`NpyEventSource`); an ``.npz`` archive's are read into memory.
 
     Raises:
         ValueError: naming the file and the problem: missing, wrong suffix, not NumPy data,
@@ -401,11 +592,10 @@ def read_numpy(path: str | Path, *, sensor_size=None, key: str | None = None) ->
     if suffix == ".npy":
         if key is not None:
             raise ValueError(f"{path}: key={key!r} applies to .npz archives only")
-        raw = _load_npy_file(path)
-        events = _structured_events(raw, str(path))
-        size = size_arg or infer_sensor_size(events, str(path))
-        events = checked_events(events, size, str(path))
-        return build_recording(str(path), events=events, sensor_size=size,
+        mapped = _map_npy_file(path)
+        _structured_events(mapped[:0], str(path))  # fields and shape, without reading events
+        events = NpyEventSource(mapped, size_arg, str(path))
+        return build_recording(str(path), events=events, sensor_size=events.sensor_size,
                                provenance={"source": str(path), "format": "npy"})
     archive = _NpzArchive(path)
     try:
@@ -618,7 +808,7 @@ def write_numpy(recording: Recording, path: str | Path, *, overwrite: bool = Fal
     events = events.astype(EVENT_DTYPE, copy=False)
     if path.suffix.lower() == ".npy":
         dropped_streams(recording, (), ".npy")
-        with atomic_output(path) as tmp, open(tmp, "wb") as f:
+        with atomic_output(path, overwrite=overwrite) as tmp, open(tmp, "wb") as f:
             np.save(f, events, allow_pickle=False)
         return path
     arrays: dict[str, np.ndarray] = {
@@ -650,7 +840,7 @@ def write_numpy(recording: Recording, path: str | Path, *, overwrite: bool = Fal
             json.dumps({str(a): str(b) for a, b in recording.provenance.items()}, sort_keys=True)
         )
     save = np.savez_compressed if compress else np.savez
-    with atomic_output(path) as tmp, open(tmp, "wb") as f:
+    with atomic_output(path, overwrite=overwrite) as tmp, open(tmp, "wb") as f:
         save(f, **arrays)
     return path
 

@@ -22,7 +22,8 @@ meets anything it does not handle (exponents, odd whitespace, errors) so message
 
 Sensor size: the ``sensor_size`` argument, else the one recorded in ``spikefuse_meta.json`` (the
 writer's own file), else the first image's size, else the DAVIS240's 240×180 when every event
-fits in it (a :class:`ValueError` asks for ``sensor_size`` otherwise).
+fits in it (a :class:`ValueError` asks for ``sensor_size`` otherwise, and for an empty
+``events.txt``, whose sensor nothing tells).
 
 ``groundtruth.txt`` holds the *camera* pose (motion-capture), not a target's position, so it is
 not a :class:`~spikefuse.events.recording.GroundTruth`; the reader records its presence in
@@ -544,6 +545,11 @@ def read_rpg(folder: str | Path, *, sensor_size=None) -> Recording:
     if size is None and frames is not None:
         size = (frames.values.shape[2], frames.values.shape[1])
     if size is None:
+        if events.size == 0:
+            raise ValueError(
+                f"{src}: holds no events, and the folder gives no sensor size (no images, no "
+                f"{META_FILE}); not a usable recording (pass sensor_size=(W, H) to read it empty)"
+            )
         size = DAVIS240_SIZE
         if events.size and (events["x"].max() >= size[0] or events["y"].max() >= size[1]):
             raise ValueError(

@@ -50,8 +50,26 @@ class SnnRun:
     epoch_ms: np.ndarray
 
 
+def _bar(total, desc: str, unit: str, show: bool):
+    """A tqdm bar on stderr (disabled unless ``show``)."""
+    import sys
+
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, disable=not show,
+                dynamic_ncols=True, mininterval=0.5, delay=0.5, leave=False)
+
+
+def _epoch_count(recording: Recording, epoch_us: int, max_epochs: int | None) -> int | None:
+    t0, t1 = recording.events.t_first_us, recording.events.t_last_us
+    if t0 is None or t1 is None:
+        return None
+    n = (int(t1) - int(t0)) // int(epoch_us) + 1
+    return n if max_epochs is None else min(n, max_epochs)
+
+
 def run_filter(recording: Recording, cfg: FilterConfig | FilterPreset,
-               max_epochs: int | None = None) -> SnnRun:
+               max_epochs: int | None = None, progress: bool = False) -> SnnRun:
     """Runs the streaming filter over a recording, timing each epoch.
 
     Args:
@@ -60,6 +78,7 @@ def run_filter(recording: Recording, cfg: FilterConfig | FilterPreset,
             :class:`~spikefuse.snn.defaults.FilterPreset` whose ``found`` rule then decides
             ``found``.
         max_epochs: stop after this many epochs.
+        progress: show a progress bar (epochs) on stderr.
 
     Returns:
         The :class:`SnnRun`.
@@ -69,9 +88,12 @@ def run_filter(recording: Recording, cfg: FilterConfig | FilterPreset,
     filt.warm_up()
     ends, found, pos, ms = [], [], [], []
     it = filt.run(recording)
+    bar = _bar(_epoch_count(recording, preset.config.epoch_us, max_epochs), "filter", "epoch",
+               progress)
     t0 = time.perf_counter()
     for t_end, out in it:
         t1 = time.perf_counter()
+        bar.update(1)
         ends.append(t_end)
         found.append(preset.found(out))
         pos.append((float(out.position[0]), float(out.position[1])))
@@ -79,6 +101,7 @@ def run_filter(recording: Recording, cfg: FilterConfig | FilterPreset,
         if max_epochs is not None and len(ends) >= max_epochs:
             break
         t0 = time.perf_counter()
+    bar.close()
     return SnnRun(np.asarray(ends, dtype=np.int64), np.asarray(found, dtype=bool),
                   np.asarray(pos, dtype=np.float64).reshape(-1, 2),
                   np.asarray(ms, dtype=np.float64))
@@ -113,6 +136,19 @@ class CachedFrameDetector:
             self.cache[i] = self.detect(rgb)
             self.busy_s += time.perf_counter() - t0
         return self.cache[i]
+
+
+class _Counted:
+    """A cached detector that advances a progress bar on each new frame it detects."""
+
+    def __init__(self, detect: Callable[[int], Detection], bar) -> None:
+        self.detect, self.bar, self.seen = detect, bar, set()
+
+    def __call__(self, index: int) -> Detection:
+        if int(index) not in self.seen:
+            self.seen.add(int(index))
+            self.bar.update(1)
+        return self.detect(index)
 
 
 @dataclass(frozen=True)
@@ -186,6 +222,7 @@ def track_recording(
     detect_by_index: bool = False,
     follow_rotation: bool = False,
     imu_to_camera: ImuToCamera | None = None,
+    progress: bool = False,
 ) -> TrackResult:
     """Runs and scores the three pipelines on one recording (module notes).
 
@@ -212,6 +249,7 @@ def track_recording(
             ``recording.intrinsics``. The CNN-only stream is unchanged.
         imu_to_camera: the IMU's axes in the camera frame, for ``follow_rotation`` only
             (default: aligned; the filter's self-velocity uses the recording's own).
+        progress: show progress bars on stderr (the filter's epochs, the CNN's frames).
 
     Returns:
         The :class:`TrackResult`.
@@ -240,7 +278,7 @@ def track_recording(
                          f"intrinsics; it has {missing}"
                          + (" (give a field of view)" if missing == "no intrinsics" else ""))
     filter_config = as_preset(filter_config)
-    snn = run_filter(recording, filter_config, max_epochs)
+    snn = run_filter(recording, filter_config, max_epochs, progress=progress)
     if snn.epoch_end_us.size == 0:
         raise ValueError("the recording holds no epoch of events")
     if snn_latency_us is None:
@@ -255,6 +293,8 @@ def track_recording(
     else:
         cached = CachedFrameDetector(recording, detect)
     frames = np.asarray(recording.frames.t_us, dtype=np.int64)
+    if progress:
+        cached = _Counted(cached, _bar(len(frames), "detect", "frame", True))
     start = int(snn.epoch_end_us[0]) - int(filter_config.config.epoch_us)
     common = dict(snn_latency_us=int(snn_latency_us), start_us=start)
     rotation = {}
@@ -270,6 +310,8 @@ def track_recording(
     cnn_tl = run_timeline(snn.epoch_end_us, snn.found, snn.position, frames, cached,
                           int(cnn_latency_us), fusion,
                           CnnSchedule(mode="max_rate", trigger_on_suspicion=False), **common)
+    if progress:
+        cached.bar.close()
     duration = int(snn.epoch_end_us[-1] - start)
     reports = None
     truth = recording.ground_truth

@@ -387,3 +387,48 @@ def test_no_temporary_files_are_left_after_a_failed_read(tmp_path):
     before = set(os.listdir(tmp_path))
     _expect_value_error(bad)
     assert set(os.listdir(tmp_path)) == before
+
+
+def _many_packet_file(tmp_path, name="table.aedat4"):
+    rng = np.random.default_rng(5)
+    n = 40_000
+    t = np.sort(rng.integers(0, 80_000_000, n))
+    rec = Recording(make_events(t, rng.integers(0, 64, n), rng.integers(0, 48, n),
+                                rng.integers(0, 2, n)), (64, 48))
+    return write_aedat4(rec, tmp_path / name)
+
+
+def test_a_zeroed_data_table_is_found_by_the_check_before_dv_hangs(tmp_path):
+    """dv-processing hangs on a file whose last 200 bytes (in its LZ4-compressed data table)
+    are zero; the structural check decodes the table and refuses the file at once."""
+    path = _many_packet_file(tmp_path)
+    info = check_aedat4_container(path)
+    size = path.stat().st_size
+    assert size - info["data_table_position"] > 200  # the zeros fall inside the table
+    with open(path, "r+b") as f:
+        f.seek(size - 200)
+        f.write(b"\0" * 200)
+    with pytest.raises(ValueError, match=r"the data table at byte \d+: its LZ4 data does not "
+                                         r"decode; the file is corrupt"):
+        check_aedat4_container(path)
+    with pytest.raises(ValueError, match="does not decode"):
+        read_aedat4(path, stall_timeout_s=STALL_S)
+
+
+def test_lz4_decoder_reads_dv_processing_tables(tmp_path, dvxplorer_file):
+    for path in (_many_packet_file(tmp_path), dvxplorer_file):
+        info = check_aedat4_container(path)
+        data = path.read_bytes()[info["data_table_position"]:]
+        table = aedat._lz4_frames_decode(data, "table")
+        assert table[8:12] == b"FTAB"
+
+
+def test_lz4_decoder_refuses_broken_blocks():
+    frame = aedat._LZ4_MAGIC + bytes([0x60, 0x40, 0x82])
+    literal_then_bad_offset = bytes([0x14]) + b"a" + b"\x00\x00" + bytes([0x00])
+    body = struct.pack("<I", len(literal_then_bad_offset)) + literal_then_bad_offset
+    with pytest.raises(ValueError, match="does not decode"):
+        aedat._lz4_frames_decode(frame + body + b"\0\0\0\0", "x")
+    good = bytes([0x10]) + b"a" + b"\x01\x00" + bytes([0x30]) + b"bcd"  # 'a', copy ×4, 'bcd'
+    out = aedat._lz4_frames_decode(frame + struct.pack("<I", len(good)) + good + b"\0" * 4, "x")
+    assert out == b"aaaaabcd"

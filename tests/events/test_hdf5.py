@@ -43,6 +43,7 @@ from spikefuse.events.hdf5 import (
     read_hdf5,
     write_hdf5,
 )
+from spikefuse.events.staging import host_tag
 from spikefuse.events.video import VideoFrames, video_to_recording
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -602,7 +603,13 @@ def test_killed_writer_leaves_no_file(tmp_path):
             proc.kill()
     assert not target.exists()
     left = os.listdir(tmp_path)
-    assert len(left) == 1 and left[0].startswith(".rec.h5.") and left[0].endswith(".tmp")
+    assert len(left) == 1 and left[0].startswith(f".rec.h5.tmp-{host_tag()}-{proc.pid}-")
+    assert left[0].endswith(".h5")
+    # the next writer of the same output removes the killed run's temporary, nothing else
+    (tmp_path / ".rec.h5.tmp-notapid.h5").write_bytes(b"user file")
+    with Hdf5RecordingWriter(target, (32, 24)) as w:
+        w.append_events(make_events(np.arange(10), np.zeros(10), np.zeros(10)))
+    assert sorted(os.listdir(tmp_path)) == [".rec.h5.tmp-notapid.h5", "rec.h5"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1333,3 +1340,44 @@ def test_writer_refuses_another_format_s_name(tmp_path):
     with pytest.raises(ValueError, match=r"a \.npz name for an HDF5 file"):
         Hdf5RecordingWriter(tmp_path / "r.npz", (W, H))
     assert not (tmp_path / "r.npz").exists()
+
+
+def test_second_writer_of_the_same_new_file_fails_and_keeps_the_first(tmp_path):
+    target = tmp_path / "rec.h5"
+    ev = make_events(np.arange(10), np.zeros(10), np.zeros(10))
+    a = Hdf5RecordingWriter(target, (32, 24))
+    b = Hdf5RecordingWriter(target, (32, 24))
+    a.append_events(ev)
+    b.append_events(ev[:3])
+    a.close()
+    with pytest.raises(ValueError, match="created by another run while this one was writing"):
+        b.close()
+    assert read_hdf5(target, verify=False).num_events == 10
+    assert os.listdir(tmp_path) == ["rec.h5"]
+
+
+def test_a_full_disk_is_an_oserror_and_leaves_nothing(tmp_path, monkeypatch):
+    """ENOSPC (simulated on the writer's file) is absorbed below libhdf5 — which does not
+    survive a failed write — and raised by the writer; no file remains."""
+    import errno
+
+    real_write = hdf5_module._GuardedFile.write
+    budget = {"left": 8192}
+
+    def write(self, b):
+        n = memoryview(b).nbytes
+        if n > budget["left"]:
+            self.error = self.error or OSError(errno.ENOSPC, "No space left on device")
+        budget["left"] -= n
+        return real_write(self, b)
+
+    monkeypatch.setattr(hdf5_module._GuardedFile, "write", write)
+    target = tmp_path / "rec.h5"
+    n = 200_000
+    with pytest.raises(OSError, match=r"cannot write .*rec\.h5: No space left on device; "
+                                      r"nothing was written") as info:
+        with Hdf5RecordingWriter(target, (32, 24), compression=None, chunk_events=1000) as w:
+            w.append_events(make_events(np.arange(n), np.zeros(n), np.zeros(n)))
+    assert info.value.errno == errno.ENOSPC
+    assert os.listdir(tmp_path) == []
+    gc.collect()  # releasing the writer's objects must not crash the process

@@ -433,3 +433,57 @@ def test_npz_keeps_the_labelled_span(tmp_path):
     rec = Recording(make_events([0, 10], [1, 2], [1, 2]), (8, 8), ground_truth=gt)
     write_numpy(rec, tmp_path / "a.npz")
     assert read_numpy(tmp_path / "a.npz").ground_truth.labelled_until_us == 5000
+
+
+def test_npy_events_are_memory_mapped_and_streamed(tmp_path):
+    """A .npy file is not read whole: its events stay mapped, epochs are converted a block at
+    a time, and they are those of the in-memory array."""
+    import tracemalloc
+
+    from spikefuse.events.epochs import iter_epochs
+    from spikefuse.events.numpy_io import NpyEventSource
+
+    rng = np.random.default_rng(21)
+    n = 400_000
+    raw = np.zeros(n, dtype=[("t", "<i8"), ("x", "<u2"), ("y", "<u2"), ("p", "i1")])
+    raw["t"] = np.sort(rng.integers(0, 4_000_000, n))
+    raw["x"], raw["y"], raw["p"] = (rng.integers(0, 64, n), rng.integers(0, 48, n),
+                                    rng.integers(0, 2, n))
+    path = tmp_path / "ev.npy"
+    np.save(path, raw)
+    rec = read_numpy(path)
+    assert isinstance(rec.events, NpyEventSource) and rec.sensor_size == (64, 48)
+    rec.events._block = 20_000  # small blocks, so the bound below is tight
+    whole = make_events(raw["t"], raw["x"], raw["y"], raw["p"])
+    ref = [(e.index, e.t_start_us, e.t_end_us, e.events.copy())
+           for e in iter_epochs(whole, 10_000, 5_000, 3_900_000)]
+    del whole
+    tracemalloc.start()
+    got = []
+    for e in rec.events.iter_epochs(10_000, 5_000, 3_900_000):
+        got.append((e.index, e.t_start_us, e.t_end_us, e.events.size))
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert [(i, a, b, ev.size) for i, a, b, ev in ref] == got
+    assert peak < n * raw.dtype.itemsize / 4  # a few blocks, not the file
+    i0, i1 = np.searchsorted(raw["t"], [100_000, 200_000])
+    expected = make_events(raw["t"][i0:i1], raw["x"][i0:i1], raw["y"][i0:i1], raw["p"][i0:i1])
+    assert np.array_equal(rec.events.read_time(100_000, 200_000), expected)
+    assert all(np.array_equal(e.events, r[3]) for e, r in
+               zip(rec.events.iter_epochs(10_000, 5_000, 3_900_000), ref, strict=True))
+
+
+def test_npy_errors_are_found_while_streaming_the_check(tmp_path):
+    from spikefuse.events.numpy_io import NpyEventSource
+
+    ev = make_events(np.arange(50), np.zeros(50), np.zeros(50))
+    ev["t"][30] = 0
+    path = tmp_path / "bad.npy"
+    np.save(path, ev)
+    with pytest.raises(ValueError, match="timestamps decrease at event 30: t=0 µs after t=29"):
+        read_numpy(path)
+    mapped = np.load(path, mmap_mode="r")
+    for block in (7, 10):  # inside a block, and at a block's start
+        with pytest.raises(ValueError, match=r"^bad.npy: timestamps decrease at event 30: t=0 µs "
+                                             r"after t=29 µs"):
+            NpyEventSource(mapped, (4, 4), "bad.npy", block_events=block)

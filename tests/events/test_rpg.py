@@ -442,3 +442,14 @@ def test_image_sequence_indexing(tmp_path, rng):
     series = SampleHoldSeries(np.array([0, 5, 9]), seq, name="frames")
     np.testing.assert_array_equal(series.at(-3), images[0])
     np.testing.assert_array_equal(series.at(9), images[2])
+
+
+def test_an_empty_events_file_without_a_sensor_size_is_refused(tmp_path):
+    folder = tmp_path / "empty"
+    folder.mkdir()
+    (folder / "events.txt").write_text("")
+    with pytest.raises(ValueError, match=r"events.txt: holds no events, and the folder gives no "
+                                         r"sensor size"):
+        read_rpg(folder)
+    rec = read_rpg(folder, sensor_size=(346, 260))  # asked for explicitly: an empty recording
+    assert rec.num_events == 0 and rec.sensor_size == (346, 260)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import os
 
 import numpy as np
 import pytest
@@ -178,3 +179,45 @@ def main_error(capsys) -> str:
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "Traceback" not in err
     return err
+
+
+def test_a_failed_onnx_check_leaves_no_file(tmp_path, capsys, monkeypatch):
+    """onnxruntime disagreeing with torch (forced here) is exit status 1 with one line, and the
+    model that failed is not left under --out (nor under its temporary name)."""
+    from spikefuse.cli import script_main
+    from spikefuse.export import onnx as sx
+
+    real = sx.run_filter_session
+
+    def disagreeing(*args, **kwargs):
+        got = list(real(*args, **kwargs))
+        got[0] = got[0] + 1
+        return tuple(got)
+
+    monkeypatch.setattr(sx, "run_filter_session", disagreeing)
+    out = tmp_path / "f.onnx"
+    to_onnx = _script_main(REPO_ROOT / "export" / "to_onnx.py")
+    assert script_main(to_onnx, "to_onnx.py", ["filter", "--size", "16x12", "--out",
+                                               str(out)]) == 1
+    captured = capsys.readouterr()
+    assert "DIFFERENT" in captured.out
+    err = captured.err.strip()
+    assert "\n" not in err and "Traceback" not in err
+    assert err == f"to_onnx.py: error: the onnxruntime check failed; {out} was not written"
+    assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.slow
+def test_detector_export_of_a_1x1_image_fails_without_a_file(tmp_path, capsys):
+    from spikefuse.cli import script_main
+
+    out = tmp_path / "d.onnx"
+    to_onnx = _script_main(REPO_ROOT / "export" / "to_onnx.py")
+    assert script_main(to_onnx, "to_onnx.py", ["detector", "--image-size", "1x1", "--out",
+                                               str(out)]) == 1
+    captured = capsys.readouterr()
+    assert "FAIL" in captured.out
+    err = captured.err.strip()
+    assert "\n" not in err and "Traceback" not in err
+    assert err == f"to_onnx.py: error: the onnxruntime check failed; {out} was not written"
+    assert os.listdir(tmp_path) == []
