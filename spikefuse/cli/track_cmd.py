@@ -7,19 +7,21 @@ host), and Algorithm 2 (:func:`spikefuse.fusion.track.track_recording`). Its def
 settings of the real-video figures in docs/results.md: the filter's ``rules`` preset, SNN and
 anchor radii of 40 px, and a CNN run that finds no drone resetting the suspicion
 (``--anchor-radius-px 122 --snn-radius-px 122 --no-miss-resets-suspicion`` is Algorithm 2 as
-published). Prints a table of the
-three streams' metrics when there is ground truth (a recording's, or a video's labels:
-``--labels`` or the drone-videos layout), writes a CSV of every output —
-``stream, t_us, found, x, y, latency_us, source, suspicion, snn_trusted`` (µs, px; the last
-three for the fused stream) — and an annotated video: events of the last frame interval over
-the dimmed frame, the SNN point (yellow), the CNN box (green), the fused point (red cross) and the
-suspicion trace. Existing outputs are refused unless ``--overwrite``.
+published). Prints a table of the three streams' metrics when there is ground truth (a
+recording's, or a video's labels: ``--labels`` or the drone-videos layout), writes a CSV of
+every output — ``stream, t_us, found, x, y, latency_us, source, suspicion, snn_trusted`` (µs,
+px; the last three for the fused stream) — and an annotated video in real time (``--slow``: one
+epoch per frame) with three panels and a legend (:func:`spikefuse.fusion.overlay.compose_panels`):
+the frame with the CNN's box; the frame period's events with layer 3's survivors and the SNN's
+point; the fused point, the truth and the suspicion trace. Existing outputs are refused unless
+``--overwrite``.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import math
 import time
 from pathlib import Path
@@ -131,6 +133,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--video", default=None,
                         help="annotated video (default: <input name>.track.mp4 here)")
     parser.add_argument("--no-video", action="store_true", help="skip the annotated video")
+    parser.add_argument("--slow", action="store_true",
+                        help="video: one SNN epoch per frame (slow motion) instead of real time")
     parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
 
 
@@ -184,44 +188,6 @@ def format_table(reports: dict) -> str:
     widths = [max(len(row[i]) for row in table) for i in range(len(cols))]
     return "\n".join("  ".join(v.rjust(w) for v, w in zip(row, widths, strict=True))
                      for row in table)
-
-
-def _annotated_frames(rec, result, fps: float):
-    """BGR frames: dimmed RGB, events since the previous frame, the three outputs."""
-    import cv2
-    import numpy as np
-
-    from spikefuse.fusion.overlay import draw_streams
-
-    streams = result.streams()
-    snn, cnn_runs = streams["snn"], result.fused_timeline.cnn_runs
-    fused = streams["fused"].arrays()
-    w, h = rec.sensor_size
-    frames = rec.frames
-    t_frames = np.asarray(frames.t_us, dtype=np.int64)
-    period = int(round(1e6 / fps))
-    for ep in rec.iter_epochs(period, t_start_us=int(t_frames[0])):
-        t = ep.t_end_us
-        i = int(np.searchsorted(t_frames, t, side="right") - 1)
-        rgb = np.asarray(frames.values[max(i, 0)])
-        img = (cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR) * 0.5).astype(np.uint8)
-        ev = ep.events
-        if ev.size:
-            on = ev["p"] > 0
-            img[ev["y"][on], ev["x"][on]] = (255, 255, 255)
-            img[ev["y"][~on], ev["x"][~on]] = (255, 128, 0)
-        f = draw_streams(img, t, snn, cnn_runs, fused)
-        # suspicion trace over the last 2 s along the bottom
-        lo = np.searchsorted(fused["t_us"], t - 2_000_000)
-        trace = fused["suspicion"][lo:f + 1] if f >= 0 else np.zeros(0)
-        if trace.size > 1:
-            top = max(12, int(trace.max()))
-            xs = np.linspace(0, w - 1, trace.size).astype(np.int32)
-            ys = (h - 4 - trace / top * (h // 6)).astype(np.int32)
-            cv2.polylines(img, [np.stack([xs, ys], 1)], False, (0, 0, 255), 1)
-        cv2.putText(img, f"{t / 1e6:6.2f} s", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
-                    (255, 255, 255), 1, cv2.LINE_AA)
-        yield img
 
 
 def run(args: argparse.Namespace) -> int:
@@ -316,11 +282,20 @@ def run(args: argparse.Namespace) -> int:
                                         int(a["suspicion"][k]) if fused else "",
                                         int(a["snn_trusted"][k]) if fused else ""])
             if tmp_video is not None:
+                from spikefuse.fusion.overlay import recording_panels
+
                 fps = float((rec.provenance or {}).get("fps", 30.0) or 30.0)
-                writer = mp4_writer(tmp_video, fps, rec.sensor_size, video_path)
-                n_video = len(rec.frames) if rec.frames is not None else None
+                panels = recording_panels(rec, result, preset, fps, slow=args.slow,
+                                          suspicion_threshold=fusion.suspicion_threshold,
+                                          title=src.name)
+                first = next(panels)
+                writer = mp4_writer(tmp_video, fps, (first.shape[1], first.shape[0]),
+                                    video_path)
+                n_epochs = result.snn.epoch_end_us.size
+                n_video = n_epochs if args.slow else math.ceil(
+                    n_epochs * cfg.epoch_us * fps / 1e6)
                 try:
-                    for img in progress_bar(_annotated_frames(rec, result, fps), total=n_video,
+                    for img in progress_bar(itertools.chain([first], panels), total=n_video,
                                             desc="video", unit="frame", quiet=quiet):
                         writer.write(img)
                 finally:

@@ -322,7 +322,19 @@ def recording_panels(recording: Any, result: Any, preset: Any, fps: float, *,
     filt = StreamingFilter(cfg, return_maps=True)
     events: list[np.ndarray] = []
     survivors: list[np.ndarray] = []
-    frame_end = None
+
+    def frame(t: int) -> np.ndarray:
+        i = max(int(np.searchsorted(t_frames, t, side="right")) - 1, 0)
+        box = None
+        if truth is not None:
+            st = truth.at(t)
+            if st.visible and st.box is not None and np.all(np.isfinite(st.box)):
+                box = tuple(float(v) for v in st.box)
+        return compose_panels(np.asarray(frames.values[i]), np.concatenate(events),
+                              np.concatenate(survivors), t, snn, runs, fused, truth_box=box,
+                              suspicion_threshold=suspicion_threshold, title=title)
+
+    frame_end = t = None
     for ep, v_h, v_v, depth in epoch_inputs(recording, cfg.epoch_us):
         if ep.t_end_us > last_us:
             break
@@ -333,21 +345,15 @@ def recording_panels(recording: Any, result: Any, preset: Any, fps: float, *,
         events.append(ep.events)
         ys, xs = np.nonzero(out.s3)
         survivors.append(np.stack([xs, ys], 1))
-        if ep.t_end_us < frame_end:
-            continue
         t = int(ep.t_end_us)
-        i = max(int(np.searchsorted(t_frames, t, side="right")) - 1, 0)
-        box = None
-        if truth is not None:
-            st = truth.at(t)
-            if st.visible and st.box is not None and np.all(np.isfinite(st.box)):
-                box = tuple(float(v) for v in st.box)
-        yield compose_panels(np.asarray(frames.values[i]), np.concatenate(events),
-                             np.concatenate(survivors), t, snn, runs, fused, truth_box=box,
-                             suspicion_threshold=suspicion_threshold, title=title)
+        if t < frame_end:
+            continue
+        yield frame(t)
         events, survivors = [], []
         while frame_end <= t:
             frame_end += period_us
+    if events:  # the last, shorter frame period
+        yield frame(t)
 
 
 __all__ = ["MIN_VIDEO_WIDTH_PX", "compose_panels", "draw_streams", "legend_strip",

@@ -71,7 +71,17 @@ def test_track_video_writes_three_streams(tmp_path, labelled_video, checkpoint, 
     assert {r["snn_trusted"] for r in by["fused"]} == {"1"}  # no trust check by default
     assert {r["snn_trusted"] for r in by["snn"] + by["cnn"]} == {""}
     cap = cv2.VideoCapture(str(video))
-    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) >= N - 2
+    frames = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    assert N - 2 <= frames <= N + 1  # real time: the video's own frame rate
+    assert cap.get(cv2.CAP_PROP_FRAME_WIDTH) >= 960  # three panels
+    cap.release()
+    slow = tmp_path / "slow.mp4"
+    assert main(["track", str(labelled_video), "--detector", str(checkpoint),
+                 "--score-threshold", "0", "--cnn-latency-ms", "40", "--snn-latency-ms", "0.5",
+                 "--epoch-ms", "5", "--out", str(tmp_path / "s.csv"), "--video", str(slow),
+                 "--slow"]) == 0
+    cap = cv2.VideoCapture(str(slow))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == len(by["snn"])  # one epoch per frame
     cap.release()
 
 
