@@ -36,7 +36,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=".npy/.npz inputs: sensor size (default: from the file or the events)")
     parser.add_argument("--max-epochs", type=int, default=None, help="stop after this many")
     parser.add_argument("--video-fps", type=finite_float, default=30.0,
-                        help="video frame rate (30)")
+                        help="video frame rate (30); each frame shows the epochs of 1/fps s, "
+                             "so the video plays in real time")
+    parser.add_argument("--slow", action="store_true",
+                        help="video: one epoch per frame (slow motion)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     add_hfov_argument(parser)
     add_stall_timeout_argument(parser)
@@ -256,11 +259,22 @@ def run(args: argparse.Namespace) -> int:
                                                                                 tmp_video):
             writer = None
             if tmp_video is not None:
-                from spikefuse.snn.viz import layers_panel
+                from spikefuse.snn.viz import layers_panel, merge_outputs
 
                 probe = layers_panel(np.zeros(0, dtype=EVENT_DTYPE), filt.end_epoch(), cfg)
                 writer = mp4_writer(tmp_video, args.video_fps, (probe.shape[1], probe.shape[0]),
                                     video_path)
+                # real time: each video frame shows the epochs of 1/fps s
+                frame_us = max(cfg.epoch_us, round(1e6 / args.video_fps))
+                frame_end = (rec.events.t_first_us or 0) + frame_us
+                pending: list = []
+
+                def write_frame(t_end_us: int) -> None:
+                    evs, outs, flags = zip(*pending, strict=True)
+                    merged = merge_outputs(list(outs), list(flags))
+                    frame = layers_panel(np.concatenate(evs), merged, cfg, t_end_us)
+                    writer.write(frame[:, :, ::-1].copy())
+                    pending.clear()
             try:
                 with tmp_csv.open("w", newline="") as fh:
                     table = csv.writer(fh)
@@ -278,10 +292,15 @@ def run(args: argparse.Namespace) -> int:
                                         repr(float(res.position[1])), int(found),
                                         int(res.row_hist.sum()), repr(v_h), repr(v_v)])
                         if writer is not None:
-                            frame = layers_panel(ep.events, res, cfg, ep.t_end_us)
-                            writer.write(frame[:, :, ::-1].copy())
+                            pending.append((ep.events, res, found))
+                            if args.slow or ep.t_end_us >= frame_end:
+                                write_frame(ep.t_end_us)
+                                while frame_end <= ep.t_end_us:
+                                    frame_end += frame_us
                         if args.max_epochs is not None and n >= args.max_epochs:
                             break
+                    if writer is not None and pending:
+                        write_frame(ep.t_end_us)
             finally:
                 bar.close()
                 if writer is not None:

@@ -106,6 +106,37 @@ def draw_position(img: np.ndarray, position, found: bool, size: int = 6) -> np.n
     return img
 
 
+def merge_outputs(outputs: list[FilterOutput], found: list[bool] | None = None
+                  ) -> FilterOutput:
+    """Several epochs' outputs as one picture's: layer maps OR-ed, histograms summed, the last
+    epoch's position, ``found`` if any epoch found (for a video frame that spans epochs).
+
+    Args:
+        outputs: numpy outputs of consecutive epochs (at least one), maps kept or all ``None``.
+        found: each epoch's ``found`` under the rule in use (default: their own ``found``).
+
+    Returns:
+        The merged :class:`~spikefuse.snn.config.FilterOutput`.
+
+    Raises:
+        ValueError: on an empty list or mismatched lengths.
+    """
+    if not outputs:
+        raise ValueError("merge_outputs needs at least one output")
+    flags = [bool(o.found) for o in outputs] if found is None else [bool(f) for f in found]
+    if len(flags) != len(outputs):
+        raise ValueError(f"{len(flags)} found flags for {len(outputs)} outputs")
+
+    def any_map(name):
+        maps = [getattr(o, name) for o in outputs]
+        return None if any(m is None for m in maps) else np.logical_or.reduce(maps)
+
+    return FilterOutput(np.asarray(outputs[-1].position), any(flags),
+                        np.sum([o.row_hist for o in outputs], axis=0),
+                        np.sum([o.col_hist for o in outputs], axis=0),
+                        any_map("s_h"), any_map("s_v"), any_map("s3"))
+
+
 def layers_panel(events: np.ndarray, out: FilterOutput, cfg: FilterConfig,
                  t_end_us: int | None = None, hist_px: int = 48) -> np.ndarray:
     """One epoch's layers side by side (paper Figs 3 and 9).

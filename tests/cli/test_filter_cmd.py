@@ -73,13 +73,20 @@ def test_writes_csv_and_video(npy_input, tmp_path, capsys):
     cap = cv2.VideoCapture(str(video))
     try:
         assert cap.isOpened()
-        assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 12
+        # real time: 12 epochs of 3.78 ms are 45.4 ms, two frames at 30 fps
+        assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 2
         ok, frame = cap.read()
         assert ok and frame.shape[0] >= 2 * H and frame.shape[1] >= 2 * W
     finally:
         cap.release()
     text = capsys.readouterr().out
     assert "12 epochs" in text and "outputs/s" in text
+    slow = tmp_path / "slow.mp4"
+    assert main(["filter", str(path), "--out", str(tmp_path / "s.csv"), "--video", str(slow),
+                 "--slow"]) == 0
+    cap = cv2.VideoCapture(str(slow))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 12  # one epoch per frame
+    cap.release()
     assert f"found in {sum(found) / 12:.1%}" in text
     assert not list(tmp_path.glob(".*tmp*"))
 
