@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from spikefuse.events import Recording, count_frame, iter_epochs, make_events
-from spikefuse.events.hdf5 import read_hdf5, write_hdf5
+from spikefuse.events.hdf5 import read_hdf5
+from spikefuse.events.hdf5_writer import write_hdf5
 
 try:  # the O(events)-clearing buffer, when this checkout has it
     from spikefuse.events.epochs import CountFrameBuffer

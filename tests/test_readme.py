@@ -48,7 +48,7 @@ def test_shell_blocks_are_what_ci_runs():
 
 
 def _write_run_h5(path):
-    from spikefuse.events.hdf5 import write_hdf5
+    from spikefuse.events.hdf5_writer import write_hdf5
     from spikefuse.snn.synthetic import SceneConfig, render_scene
 
     scene = render_scene(SceneConfig(width=64, height=48, duration_us=40_000,

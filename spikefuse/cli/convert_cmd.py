@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     from spikefuse.cli.inputs import reader_options, video_reader_options
     from spikefuse.cli.outputs import check_output
     from spikefuse.cli.progress import progress_bar
-    from spikefuse.events.hdf5 import convert_to_hdf5
+    from spikefuse.events.hdf5_writer import convert_to_hdf5
 
     out = check_output(Path(args.output), args.overwrite, (".h5", ".hdf5"))
     if args.max_frames is not None and args.max_frames < 1:

@@ -41,7 +41,7 @@ ticks its pose at any instant is computed exactly from the tick's state.
 Determinism: everything random (world layout, trajectory, DVS thresholds and noise, IMU noise,
 depth noise, velocity noise, linear-velocity noise) derives from ``SimConfig.seed``; one config
 gives the same streams bit for bit. With ``out_path`` the recording is streamed into
-:class:`~spikefuse.events.hdf5.Hdf5RecordingWriter` as it is made (events, frames and depth maps
+:class:`~spikefuse.events.hdf5_writer.Hdf5RecordingWriter` as it is made (events, frames and depth maps
 never accumulate in memory) and the file is re-opened lazily for the returned recording.
 """
 
@@ -897,7 +897,7 @@ def simulate(
 
     writer = None
     if out_path is not None:
-        from spikefuse.events.hdf5 import Hdf5RecordingWriter
+        from spikefuse.events.hdf5_writer import Hdf5RecordingWriter
 
         out_path = Path(out_path)
         writer = Hdf5RecordingWriter(out_path, cfg.sensor_size, overwrite=overwrite,

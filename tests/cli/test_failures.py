@@ -160,7 +160,7 @@ def test_full_disk_during_convert_is_one_line_without_a_crash(small_npy, tmp_pat
     out = tmp_path / "out.h5"
     code = f"""
 import errno, sys
-from spikefuse.events import hdf5
+from spikefuse.events import hdf5_writer as hdf5
 real_init = hdf5._GuardedFile.__init__
 
 class FullDisk:

@@ -29,6 +29,8 @@ from spikefuse.events import (
     ImuData,
     Recording,
     SampleHoldSeries,
+    hdf5_check,
+    hdf5_writer,
     make_events,
     open_recording,
 )
@@ -38,11 +40,9 @@ from spikefuse.events.hdf5 import (
     FORMAT_VERSION,
     Hdf5Array,
     Hdf5EventSource,
-    Hdf5RecordingWriter,
-    convert_to_hdf5,
     read_hdf5,
-    write_hdf5,
 )
+from spikefuse.events.hdf5_writer import Hdf5RecordingWriter, convert_to_hdf5, write_hdf5
 from spikefuse.events.staging import host_tag
 from spikefuse.events.video import VideoFrames, video_to_recording
 
@@ -584,7 +584,7 @@ def test_killed_writer_leaves_no_file(tmp_path):
         import sys, time
         import numpy as np
         from spikefuse.events import make_events
-        from spikefuse.events.hdf5 import Hdf5RecordingWriter
+        from spikefuse.events.hdf5_writer import Hdf5RecordingWriter
         w = Hdf5RecordingWriter({str(target)!r}, (32, 24), chunk_events=64)
         n = 10_000
         w.append_events(make_events(np.arange(n), np.zeros(n), np.zeros(n)))
@@ -972,7 +972,7 @@ def test_unchanged_files_are_checked_once(tmp_path, valid_bytes, monkeypatch):
     read_hdf5(path).close()
     read_hdf5(path).close()
     assert len(checked) == 2  # just written: a rewrite might keep its signature
-    monkeypatch.setattr(hdf5_module, "_VERIFY_SETTLED_S", 0.0)
+    monkeypatch.setattr(hdf5_check, "_VERIFY_SETTLED_S", 0.0)
     read_hdf5(path).close()
     read_hdf5(path).close()
     assert len(checked) == 3
@@ -1018,10 +1018,10 @@ def test_checking_process_failures(tmp_path, valid_bytes, monkeypatch, worker, m
     """The parent's side of the protocol, with stand-ins for the checking process."""
     path = tmp_path / "good.h5"
     path.write_bytes(valid_bytes)
-    verifier = hdf5_module._Verifier()
+    verifier = hdf5_check._Verifier()
     monkeypatch.setattr(hdf5_module, "_VERIFIER", verifier)
-    monkeypatch.setattr(hdf5_module, "_VERIFY_WORKER", worker)
-    monkeypatch.setattr(hdf5_module, "_VERIFY_START_TIMEOUT_S", 30.0)
+    monkeypatch.setattr(hdf5_check, "_VERIFY_WORKER", worker)
+    monkeypatch.setattr(hdf5_check, "_VERIFY_START_TIMEOUT_S", 30.0)
     error = RuntimeError if match == "did not start" else ValueError
     with pytest.raises(error, match=match) as exc:
         read_hdf5(path, verify_timeout_s=0.5)
@@ -1361,7 +1361,7 @@ def test_a_full_disk_is_an_oserror_and_leaves_nothing(tmp_path, monkeypatch):
     survive a failed write — and raised by the writer; no file remains."""
     import errno
 
-    real_write = hdf5_module._GuardedFile.write
+    real_write = hdf5_writer._GuardedFile.write
     budget = {"left": 8192}
 
     def write(self, b):
@@ -1371,7 +1371,7 @@ def test_a_full_disk_is_an_oserror_and_leaves_nothing(tmp_path, monkeypatch):
         budget["left"] -= n
         return real_write(self, b)
 
-    monkeypatch.setattr(hdf5_module._GuardedFile, "write", write)
+    monkeypatch.setattr(hdf5_writer._GuardedFile, "write", write)
     target = tmp_path / "rec.h5"
     n = 200_000
     with pytest.raises(OSError, match=r"cannot write .*rec\.h5: No space left on device; "

@@ -9,7 +9,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from spikefuse.events import open_recording
-from spikefuse.events.hdf5 import write_hdf5
+from spikefuse.events.hdf5_writer import write_hdf5
 from spikefuse.lit import RecordingDataModule, RecordingEpochs
 from spikefuse.lit.recording_data import (
     EpochRange,
