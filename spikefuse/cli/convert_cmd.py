@@ -6,7 +6,7 @@ import argparse
 import time
 from pathlib import Path
 
-from spikefuse.cli.inputs import add_stall_timeout_argument
+from spikefuse.cli.inputs import add_reader_arguments
 
 HELP = "convert any supported input to the project's HDF5 recording format"
 
@@ -26,7 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--compression", choices=("blosc-lz4", "gzip", "lzf", "none"),
                         default="blosc-lz4",
                         help="HDF5 compression (gzip: readable without hdf5plugin)")
-    add_stall_timeout_argument(parser)
+    add_reader_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:

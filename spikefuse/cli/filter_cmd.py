@@ -17,7 +17,7 @@ import json
 import time
 from pathlib import Path
 
-from spikefuse.cli.inputs import add_stall_timeout_argument, finite_float, reader_options
+from spikefuse.cli.inputs import add_reader_arguments, finite_float, reader_options
 from spikefuse.cli.outputs import check_output, mp4_writer, staged_outputs
 from spikefuse.snn.defaults import DEFAULT_FILTER_PRESET, FILTER_PRESETS
 
@@ -42,7 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="video: one epoch per frame (slow motion)")
     parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     add_hfov_argument(parser)
-    add_stall_timeout_argument(parser)
+    add_reader_arguments(parser)
 
 
 def add_filter_config_arguments(parser: argparse.ArgumentParser, config_flag: str = "--config"

@@ -69,13 +69,31 @@ DEFAULT_STALL_TIMEOUT_S = 10.0
 (the library's own default, for huge files without a data table, is longer)."""
 
 
-def add_stall_timeout_argument(parser) -> None:
-    """``--stall-timeout-s`` of the commands that read AEDAT4 (read by :func:`reader_options`)."""
+def topic_choice(text: str) -> tuple[str, str | None]:
+    """``--topic KIND=TOPIC`` → ``(kind, topic)``; ``KIND=none`` skips that stream."""
+    import argparse
+
+    kind, sep, topic = text.partition("=")
+    if not sep or not kind or not topic:
+        raise argparse.ArgumentTypeError(f"expected KIND=TOPIC, e.g. events=/dvs/events; got "
+                                         f"{text!r}")
+    return kind, None if topic.lower() == "none" else topic
+
+
+def add_reader_arguments(parser) -> None:
+    """The input options of the commands that read recordings (read by
+    :func:`reader_options`): ``--stall-timeout-s`` (AEDAT4) and ``--topic`` (ROS bags)."""
     parser.add_argument("--stall-timeout-s", type=finite_float, default=DEFAULT_STALL_TIMEOUT_S,
                         metavar="S",
                         help="AEDAT4 inputs: stop the decoder (a damaged file) after this many "
                              f"seconds without progress ({DEFAULT_STALL_TIMEOUT_S:g}; raise it "
                              "for a huge file without a data table)")
+    parser.add_argument("--topic", type=topic_choice, action="append", default=None,
+                        metavar="KIND=TOPIC",
+                        help="ROS bag inputs: the topic of a stream (events, imu, frames, "
+                             "camera_info, twist, ground_truth), e.g. --topic events=/dvs/events; "
+                             "KIND=none skips it (default: found by message type; `spikefuse "
+                             "inspect BAG` lists them)")
 
 
 def reader_options(src: str | Path, args) -> dict:
@@ -83,19 +101,34 @@ def reader_options(src: str | Path, args) -> dict:
 
     Args:
         src: the input path.
-        args: parsed options (``stall_timeout_s``, when the command has it).
+        args: parsed options (``stall_timeout_s`` and ``topic``, when the command has them).
 
     Returns:
-        ``{"stall_timeout_s": S}`` for an ``.aedat4`` input, else ``{}``.
+        ``{"stall_timeout_s": S}`` for an ``.aedat4`` input, ``{"topics": {kind: topic}}`` for
+        a bag given ``--topic``, else ``{}``.
 
     Raises:
-        ValueError: for a ``--stall-timeout-s`` that is not positive.
+        ValueError: for a ``--stall-timeout-s`` that is not positive, or ``--topic`` on an input
+            that is not a bag (or a kind given twice).
     """
+    out: dict = {}
+    topics = getattr(args, "topic", None)
+    if topics:
+        from spikefuse.events.rosbag import is_rosbag_path
+
+        if not is_rosbag_path(src):
+            raise ValueError(f"--topic is for ROS bag inputs; {src} is not one")
+        chosen: dict[str, str | None] = {}
+        for kind, topic in topics:
+            if kind in chosen:
+                raise ValueError(f"--topic {kind}= given twice")
+            chosen[kind] = topic
+        out["topics"] = chosen
     timeout = getattr(args, "stall_timeout_s", None)
     if timeout is None:
-        return {}
+        return out
     if not timeout > 0:
         raise ValueError(f"--stall-timeout-s must be > 0; got {timeout:g}")
-    if Path(src).suffix.lower() != ".aedat4":
-        return {}
-    return {"stall_timeout_s": float(timeout)}
+    if Path(src).suffix.lower() == ".aedat4":
+        out["stall_timeout_s"] = float(timeout)
+    return out

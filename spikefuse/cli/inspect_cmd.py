@@ -6,15 +6,16 @@ import argparse
 import json
 import math
 
-from spikefuse.cli.inputs import add_stall_timeout_argument
+from spikefuse.cli.inputs import add_reader_arguments
 
-HELP = "show duration, events, rate, sensor size and streams of a recording"
+HELP = "show duration, events, rate, sensor size and streams of a recording (a bag's topics)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("path", help="recording: .h5, .aedat4, .npy/.npz, RPG folder or video")
+    parser.add_argument("path", help="recording: .h5, .aedat4, .npy/.npz, ROS bag, Prophesee "
+                                     ".raw/.dat, RPG folder or video")
     parser.add_argument("--json", action="store_true", help="print the facts as JSON")
-    add_stall_timeout_argument(parser)
+    add_reader_arguments(parser)
     parser.add_argument("--max-frames", type=int, default=None,
                         help="videos only: emulate events for at most this many frames")
 
@@ -27,6 +28,8 @@ def format_summary(summary: dict) -> str:
             value = f"{value:,.6g}"
         elif isinstance(value, int):
             value = f"{value:,}"
+        elif isinstance(value, list) and key == "topics":
+            value = ("\n" + " " * 24).join(value)
         elif isinstance(value, list):
             value = " ".join(str(v) for v in value) if key == "streams" else \
                 "×".join(str(v) for v in value)
@@ -58,6 +61,13 @@ def run(args: argparse.Namespace) -> int:
     kwargs.update(reader_options(args.path, args))
     with open_recording(args.path, **kwargs) as rec:
         summary = {"path": str(args.path), **rec.summary()}
+    from spikefuse.events.rosbag import is_rosbag_path
+
+    if is_rosbag_path(args.path):
+        from spikefuse.events.rosbag import list_bag_topics
+
+        summary["topics"] = [f"{topic} ({msgtype}, {count:,})"
+                             for topic, msgtype, count in list_bag_topics(args.path)]
     if args.json:
         print(json.dumps(_json_safe(summary), indent=2, default=str))
     else:

@@ -35,7 +35,7 @@ from spikefuse.cli.filter_cmd import (
     apply_hfov,
     build_preset,
 )
-from spikefuse.cli.inputs import add_stall_timeout_argument, finite_float
+from spikefuse.cli.inputs import add_reader_arguments, finite_float
 from spikefuse.cli.outputs import check_output, mp4_writer, staged_outputs
 
 if TYPE_CHECKING:
@@ -127,7 +127,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-frames", type=int, default=None, help="video input: frames read")
     add_filter_config_arguments(parser, "--filter-config")
     add_hfov_argument(parser)
-    add_stall_timeout_argument(parser)
+    add_reader_arguments(parser)
     parser.add_argument("--out", default=None,
                         help="output CSV (default: <input name>.track.csv here)")
     parser.add_argument("--video", default=None,

@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from spikefuse.cli import main
 from spikefuse.events import ImuData, Recording, make_events, open_recording
@@ -59,3 +60,30 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys):
     assert main(["inspect", str(bad)]) == 1
     err = capsys.readouterr().err
     assert "broken.h5" in err and "Traceback" not in err
+
+
+def test_inspect_lists_a_bags_topics_and_topic_selects_them(tmp_path, capsys):
+    pytest.importorskip("rosbags", reason="rosbags is not installed (pip install spikefuse[ros])")
+    from tests.events.test_rosbag import _full_bag
+
+    bag, expected = _full_bag(tmp_path, "ros1", np.random.default_rng(8))
+    assert main(["inspect", str(bag)]) == 0
+    out = capsys.readouterr().out
+    assert "/dvs/events (dvs_msgs/msg/EventArray, 12)" in out and "/dvs/imu" in out
+    assert main(["inspect", str(bag), "--json"]) == 0
+    facts = json.loads(capsys.readouterr().out)
+    assert any(t.startswith("/vel (geometry_msgs/msg/TwistStamped") for t in facts["topics"])
+    # --topic picks (or skips) a stream
+    assert main(["inspect", str(bag), "--json", "--topic", "imu=none", "--topic",
+                 "twist=none"]) == 0
+    streams = json.loads(capsys.readouterr().out)["streams"]
+    assert "imu" not in streams and "linear_velocity" not in streams and "frames" in streams
+    assert main(["inspect", str(bag), "--topic", "events=/nope"]) == 1
+    assert "/nope" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["inspect", str(bag), "--topic", "events"])
+    assert exc.value.code == 2 and "expected KIND=TOPIC" in capsys.readouterr().err
+    npz = tmp_path / "e.npz"
+    write_numpy(Recording(make_events([0, 1], [0, 1], [0, 1]), (4, 4)), npz)
+    assert main(["inspect", str(npz), "--topic", "events=/dvs/events"]) == 1
+    assert "--topic is for ROS bag inputs" in capsys.readouterr().err
