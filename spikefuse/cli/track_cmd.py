@@ -78,7 +78,9 @@ def turning_note(rec, min_rate_rad_s: float = 0.2) -> str | None:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", help="recording (.h5, .aedat4, …) or video (.mp4, .avi, …)")
     parser.add_argument("--labels", default=None,
-                        help="video input: a drone-videos label CSV (default: the layout's "
+                        help="ground truth: a CSV of t_us, x, y[, w, h] (the target's centre "
+                             "and box size, px, on the input's clock) for any input, or for a "
+                             "video a drone-videos frame-label CSV (default: the layout's "
                              "labels/<name>.csv when present)")
     parser.add_argument("--detector", default=None,
                         help="detector checkpoint (default: the shipped one)")
@@ -163,14 +165,33 @@ def _open_input(args: argparse.Namespace):
 
     src = Path(args.input)
     is_video = src.suffix.lower() in VIDEO_SUFFIXES
-    if args.labels is not None and not is_video:
-        raise ValueError("--labels is for video inputs; a recording carries its ground truth")
+    timed = args.labels is not None and _is_timed_labels(Path(args.labels))
+    if args.labels is not None and not is_video and not timed:
+        raise ValueError(f"--labels {args.labels}: a recording's labels are a CSV of "
+                         "t_us, x, y[, w, h] (the drone-videos frame labels are for videos)")
     kwargs = video_reader_options(src, max_frames=("--max-frames", args.max_frames),
                                   mode=("--event-mode", args.event_mode))
     if is_video:
-        kwargs["labels"] = "auto" if args.labels is None else args.labels
+        kwargs["labels"] = None if timed else "auto" if args.labels is None else args.labels
     kwargs.update(reader_options(src, args))
-    return open_recording(src, **kwargs)
+    truth = None
+    if timed:
+        from spikefuse.events.labels import read_track_labels
+
+        truth = read_track_labels(args.labels)
+    rec = open_recording(src, **kwargs)
+    if truth is not None:
+        rec.ground_truth = truth
+    return rec
+
+
+def _is_timed_labels(path: Path) -> bool:
+    """Whether a label CSV is ``t_us, x, y[, w, h]`` (else the drone-videos frame format)."""
+    if not path.is_file():
+        raise ValueError(f"--labels {path} does not exist")
+    with path.open(newline="") as fh:
+        head = fh.readline()
+    return head.split(",")[0].strip() == "t_us"
 
 
 def format_table(reports: dict) -> str:

@@ -276,6 +276,63 @@ def _parse_float(cell: str, name: str, where: str) -> float:
         raise ValueError(f"{where}: {name} must be a number; got {cell!r}") from None
 
 
+TRACK_LABEL_COLUMNS = ("t_us", "x", "y", "w", "h")
+"""The columns of a recording's label CSV (:func:`read_track_labels`); ``w, h`` optional."""
+
+
+def read_track_labels(csv_path: str | Path) -> GroundTruth:
+    """Ground truth for any recording from a CSV of ``t_us, x, y[, w, h]``.
+
+    One row per labelled instant, times non-decreasing (µs, the recording's clock); ``x, y``
+    is the target's centre in px, ``w, h`` its box size in px (0 when the columns are absent);
+    empty ``x`` and ``y`` mean the target is not in view. The labels hold from their first row
+    up to the last one (``labelled_until_us`` is one µs past it), sampled and held between rows.
+
+    Args:
+        csv_path: the CSV file (a header row naming the columns).
+
+    Returns:
+        The :class:`~spikefuse.events.recording.GroundTruth`.
+
+    Raises:
+        ValueError: naming the file and line, on a missing file or column, a malformed number,
+            decreasing times, or no row.
+    """
+    path = Path(csv_path)
+    if not path.is_file():
+        raise ValueError(f"no such label file: {path}")
+    with path.open(newline="") as fh:
+        reader = csv.DictReader(fh)
+        cols = [c.strip() for c in (reader.fieldnames or [])]
+        if cols[:3] != list(TRACK_LABEL_COLUMNS[:3]) or cols[3:] not in ([], ["w", "h"]):
+            raise ValueError(f"{path}: expected the columns t_us, x, y[, w, h]; got "
+                             f"{', '.join(cols) or 'none'}")
+        t, box, visible = [], [], []
+        for k, row in enumerate(reader, start=2):
+            where = f"{path}, line {k}"
+            row = {key.strip(): (v or "").strip() for key, v in row.items() if key}
+            t.append(_parse_int(row["t_us"], "t_us", where))
+            if row["x"] == "" and row["y"] == "":
+                box.append((math.nan,) * 4)
+                visible.append(False)
+                continue
+            x, y = _parse_float(row["x"], "x", where), _parse_float(row["y"], "y", where)
+            w = _parse_float(row.get("w") or "0", "w", where)
+            h = _parse_float(row.get("h") or "0", "h", where)
+            if not all(math.isfinite(v) for v in (x, y, w, h)) or w < 0 or h < 0:
+                raise ValueError(f"{where}: x, y must be finite and w, h finite and ≥ 0")
+            box.append((x - w / 2, y - h / 2, w, h))
+            visible.append(True)
+    if not t:
+        raise ValueError(f"{path}: no label row")
+    t_us = np.asarray(t, dtype=np.int64)
+    if np.any(np.diff(t_us) < 0):
+        i = int(np.flatnonzero(np.diff(t_us) < 0)[0])
+        raise ValueError(f"{path}, line {i + 3}: t_us decreases ({t_us[i]} → {t_us[i + 1]})")
+    return GroundTruth.from_boxes(t_us, np.asarray(box), np.asarray(visible),
+                                  labelled_until_us=int(t_us[-1]) + 1)
+
+
 @dataclass(frozen=True)
 class DroneVideoInfo:
     """One row of the drone-videos ``index.csv``.

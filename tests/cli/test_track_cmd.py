@@ -149,3 +149,45 @@ def test_a_turning_camera_gets_a_follow_rotation_hint():
     assert track_cmd.turning_note(rec(0.05)) is None  # barely turning
     assert track_cmd.turning_note(rec(0.8, None)) is None  # the gyro cannot be used
     assert track_cmd.turning_note(Recording(ev, (32, 24))) is None
+
+
+def test_track_scores_a_recording_against_a_label_csv(tmp_path, checkpoint, capsys):
+    """An HDF5 recording (events and frames of a moving square) with a t_us, x, y, w, h CSV."""
+    from spikefuse.events import Recording, make_events
+    from spikefuse.events.hdf5_writer import write_hdf5
+    from spikefuse.events.series import SampleHoldSeries
+
+    ts, xs, ys, rgb, rows = [], [], [], [], []
+    for k in range(N):
+        x = 8 + 3 * k
+        t0 = int(k * 1e6 / FPS)
+        frame = np.full((H, W, 3), 200, np.uint8)
+        frame[24:34, x:x + 10] = 20
+        rgb.append(frame)
+        px, py = np.meshgrid(np.arange(x, x + 10), np.arange(24, 34))
+        ts.append(np.full(px.size, t0) + np.arange(px.size) % 1000)
+        xs.append(px.ravel())
+        ys.append(py.ravel())
+        rows.append(f"{t0},{x + 5},{29},10,10")
+    order = np.argsort(np.concatenate(ts), kind="stable")
+    ev = make_events(np.concatenate(ts)[order], np.concatenate(xs)[order],
+                     np.concatenate(ys)[order])
+    frames = SampleHoldSeries((np.arange(N) * 1e6 / FPS).astype(np.int64), np.stack(rgb),
+                              name="frames")
+    path = write_hdf5(Recording(ev, (W, H), frames=frames), tmp_path / "r.h5")
+    labels = tmp_path / "r.labels.csv"
+    labels.write_text("t_us,x,y,w,h\n" + "\n".join(rows) + "\n")
+    argv = ["track", str(path), "--detector", str(checkpoint), "--score-threshold", "0",
+            "--cnn-latency-ms", "40", "--epoch-ms", "5", "--out", str(tmp_path / "t.csv"),
+            "--no-video"]
+    assert main([*argv, "--labels", str(labels)]) == 0
+    out = capsys.readouterr().out
+    assert "no ground truth" not in out
+    assert {line.split()[0] for line in out.splitlines() if line.split()} >= {"snn", "cnn",
+                                                                              "fused"}
+    assert main([*argv, "--overwrite"]) == 0  # the file itself has no ground truth
+    assert "no ground truth" in capsys.readouterr().out
+    bad = tmp_path / "frames.csv"
+    bad.write_text("frame,present,x,y,w,h\n0,1,1,1,1,1\n")
+    assert main([*argv, "--overwrite", "--labels", str(bad)]) == 1
+    assert "t_us, x, y[, w, h]" in capsys.readouterr().err

@@ -198,3 +198,40 @@ def test_shared_labels_match_csv_rows(drone_videos):
         assert gt.t_us[-1] == round((entry.labelled_frames - 1) * 1e6 / entry.fps)
     assert not read_drone_labels(drone_video_paths(drone_videos, "V_DRONE_001").labels,
                                  30.0).visible[0]
+
+
+# ---- a recording's labels: t_us, x, y[, w, h] ----------------------------------------------
+
+
+def test_track_labels_hand_case(tmp_path):
+    from spikefuse.events.labels import read_track_labels
+
+    p = tmp_path / "l.csv"
+    p.write_text("t_us,x,y,w,h\n0,10,20,4,6\n1000,,,,\n2500,12.5,21,0,0\n")
+    gt = read_track_labels(p)
+    assert gt.t_us.tolist() == [0, 1000, 2500] and gt.visible.tolist() == [True, False, True]
+    assert gt.center[0].tolist() == [10.0, 20.0] and gt.box[0].tolist() == [8.0, 17.0, 4.0, 6.0]
+    assert gt.center[2].tolist() == [12.5, 21.0]
+    assert gt.labelled_until_us == 2501 and gt.is_labelled(2500) and not gt.is_labelled(2501)
+    q = tmp_path / "centres.csv"
+    q.write_text("t_us,x,y\n5,1,2\n")
+    assert read_track_labels(q).box.tolist() == [[1.0, 2.0, 0.0, 0.0]]
+
+
+@pytest.mark.parametrize("text, match", [
+    ("frame,present,x,y,w,h\n0,1,1,1,1,1\n", "expected the columns t_us, x, y"),
+    ("t_us,x,y\n", "no label row"),
+    ("t_us,x,y\n10,1,1\n5,1,1\n", r"line 3: t_us decreases \(10 → 5\)"),
+    ("t_us,x,y\n10,a,1\n", "line 2: x must be a number"),
+    ("t_us,x,y,w,h\n10,1,1,-2,1\n", "w, h finite and ≥ 0"),
+    ("t_us,x,y\n1.5,1,1\n", "t_us must be an integer"),
+])
+def test_track_labels_errors(tmp_path, text, match):
+    from spikefuse.events.labels import read_track_labels
+
+    p = tmp_path / "bad.csv"
+    p.write_text(text)
+    with pytest.raises(ValueError, match=match):
+        read_track_labels(p)
+    with pytest.raises(ValueError, match="no such label file"):
+        read_track_labels(tmp_path / "none.csv")
