@@ -426,18 +426,22 @@ class Hdf5RecordingWriter:
         if imu.accel is not None:
             _new_dataset(g, "accel", data=imu.accel.astype(np.float64))
 
-    def set_self_velocity(self, series: SampleHoldSeries) -> None:
-        """Writes the self-velocity series: ``(v_h, v_v)`` px/s per reading, ``(N, 2)``."""
+    def _set_vector_series(self, name: str, series: SampleHoldSeries, width: int,
+                           unit: str) -> None:
+        """Writes a series of ``(N, width)`` float64 readings as ``/<name>/{t_us, v}``."""
         if not isinstance(series, SampleHoldSeries):
-            raise ValueError(
-                f"set_self_velocity expects a SampleHoldSeries; got {type(series).__name__}"
-            )
+            raise ValueError(f"set_{name} expects a SampleHoldSeries; got "
+                             f"{type(series).__name__}")
         v = np.asarray(series.values[:], dtype=np.float64)
-        if v.shape != (len(series), 2):
-            raise ValueError(f"self_velocity readings must be (N, 2) px/s; got {v.shape}")
-        g = self._create_stream("self_velocity")
+        if v.shape != (len(series), width):
+            raise ValueError(f"{name} readings must be (N, {width}) {unit}; got {v.shape}")
+        g = self._create_stream(name)
         _new_dataset(g, "t_us", data=series.t_us)
         _new_dataset(g, "v", data=v)
+
+    def set_self_velocity(self, series: SampleHoldSeries) -> None:
+        """Writes the self-velocity series: ``(v_h, v_v)`` px/s per reading, ``(N, 2)``."""
+        self._set_vector_series("self_velocity", series, 2, "px/s")
 
     def set_linear_velocity(self, series: SampleHoldSeries) -> None:
         """Writes the camera's linear velocity: ``(T_x, T_y, T_z)`` m/s in camera axes per
@@ -447,16 +451,7 @@ class Hdf5RecordingWriter:
             ValueError: for anything but a :class:`SampleHoldSeries` of ``(N, 3)`` readings,
                 or when it was already written.
         """
-        if not isinstance(series, SampleHoldSeries):
-            raise ValueError(
-                f"set_linear_velocity expects a SampleHoldSeries; got {type(series).__name__}"
-            )
-        v = np.asarray(series.values[:], dtype=np.float64)
-        if v.shape != (len(series), 3):
-            raise ValueError(f"linear_velocity readings must be (N, 3) m/s; got {v.shape}")
-        g = self._create_stream("linear_velocity")
-        _new_dataset(g, "t_us", data=series.t_us)
-        _new_dataset(g, "v", data=v)
+        self._set_vector_series("linear_velocity", series, 3, "m/s")
 
     def set_ground_truth(self, gt: GroundTruth) -> None:
         """Writes the target ground truth (centre px, box px, visibility, distance m)."""
