@@ -69,7 +69,7 @@ import numpy as np
 
 from spikefuse.events.epochs import Epoch, _check_epoch_us
 from spikefuse.events.recording import CameraIntrinsics, GroundTruth, ImuData, Recording
-from spikefuse.events.series import SampleHoldSeries
+from spikefuse.events.series import LazyFrames, SampleHoldSeries
 from spikefuse.events.types import DEFAULT_EPOCH_US, EVENT_DTYPE, check_sensor_size, empty_events
 
 DVS_EVENT_ARRAY = "dvs_msgs/msg/EventArray"
@@ -823,16 +823,13 @@ def image_to_rgb(msg, msgtype: str, source: str) -> np.ndarray:
     return frame_to_rgb(img, bgr=enc in ("bgr8", "bgra8", "8uc3", "8uc4"), source=source)
 
 
-class BagFrames:
-    """A bag's image topic as a lazy, read-only array: RGB ``uint8``, shape ``(N, H, W, 3)``.
+class BagFrames(LazyFrames):
+    """A bag's image topic as a lazy, read-only array: RGB ``uint8``, shape ``(N, H, W, 3)``
+    (:class:`~spikefuse.events.series.LazyFrames`).
 
-    An int index (negative allowed) reads and decodes one message; slices and int arrays
-    return stacked copies. ``H, W`` are the first frame's; a frame of another size raises
-    :class:`ValueError` when read.
+    An int index reads and decodes one message (the last one decoded is kept); ``H, W`` are
+    the first frame's, and a frame of another size raises :class:`ValueError` when read.
     """
-
-    dtype = np.dtype(np.uint8)
-    ndim = 4
 
     def __init__(self, bag: _Bag, conns, log_ns: np.ndarray, order: np.ndarray):
         self._bag, self._conns = bag, conns
@@ -841,8 +838,7 @@ class BagFrames:
         self._order = order  # frame i = message order[i] (sorted by header stamp)
         self.topic = conns[0].topic
         self._cache: tuple[int, np.ndarray] | None = None
-        first = self._decode(0)
-        self.shape = (len(order), *first.shape)
+        self._init_shape()
 
     def __len__(self) -> int:
         return int(self._order.size)
@@ -854,30 +850,8 @@ class BagFrames:
         source = f"{self._bag.path}:{self.topic} frame {i}"
         for _k, conn, raw in self._bag.fetch(self._conns, self._log_all, self._ord_all, k, k + 1):
             rgb = image_to_rgb(self._bag.deserialize(raw, conn.msgtype), conn.msgtype, source)
-        if hasattr(self, "shape") and rgb.shape != self.shape[1:]:
-            raise ValueError(f"{source}: size {rgb.shape[:2]} differs from the first frame's "
-                             f"{self.shape[1:3]} (H, W)")
-        self._cache = (i, rgb)
+        self._cache = (i, self._check_size(rgb, source))
         return rgb
-
-    def __getitem__(self, key) -> np.ndarray:
-        if isinstance(key, (int, np.integer)) and not isinstance(key, bool):
-            i = int(key)
-            if not -len(self) <= i < len(self):
-                raise IndexError(f"frame {i} out of range for {len(self)} frames")
-            return self._decode(i % len(self)).copy()
-        if isinstance(key, slice):
-            idx = range(*key.indices(len(self)))
-        else:
-            idx = np.arange(len(self))[np.asarray(key)].reshape(-1).tolist()
-        frames = [self._decode(int(i)) for i in idx]
-        if not frames:
-            return np.empty((0, *self.shape[1:]), np.uint8)
-        return np.stack(frames)
-
-    def __array__(self, dtype=None, copy=None):
-        arr = self[:]
-        return arr if dtype is None else arr.astype(dtype)
 
     def __repr__(self) -> str:
         return f"BagFrames({str(self._bag.path)!r}, topic={self.topic!r}, shape={self.shape})"

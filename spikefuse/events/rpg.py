@@ -56,7 +56,7 @@ from spikefuse.events.numpy_io import (
     sensor_size_arg,
 )
 from spikefuse.events.recording import CameraIntrinsics, ImuData, Recording
-from spikefuse.events.series import SampleHoldSeries
+from spikefuse.events.series import LazyFrames, SampleHoldSeries
 from spikefuse.events.types import EVENT_DTYPE, empty_events
 
 DAVIS240_SIZE = (240, 180)
@@ -415,12 +415,10 @@ def _read_images(path: Path, folder: Path) -> tuple[np.ndarray, list[Path]] | No
     return t, files
 
 
-class ImageSequence:
-    """Frames stored as image files (PNG …), decoded with OpenCV when indexed.
-
-    Array-like: ``len``, ``shape`` ``(N, H, W, 3)``, ``dtype`` uint8, ``ndim``; an int index
-    (negative allowed) returns one RGB frame ``(H, W, 3)``, a slice or index array a stacked
-    ``(K, H, W, 3)`` array. Grayscale images are replicated to three channels.
+class ImageSequence(LazyFrames):
+    """Frames stored as image files (PNG …), decoded with OpenCV when indexed
+    (:class:`~spikefuse.events.series.LazyFrames`). Grayscale images are replicated to three
+    channels.
 
     Args:
         files: the image files, in frame order (at least one).
@@ -430,15 +428,11 @@ class ImageSequence:
             for a file that cannot be decoded or whose size differs from the first.
     """
 
-    dtype = np.dtype(np.uint8)
-    ndim = 4
-
     def __init__(self, files):
         self.files = tuple(Path(f) for f in files)
         if not self.files:
             raise ValueError("ImageSequence needs at least one image file")
-        first = self._decode(0)
-        self.shape = (len(self.files), *first.shape)
+        self._init_shape()
 
     def __len__(self) -> int:
         return len(self.files)
@@ -450,32 +444,7 @@ class ImageSequence:
         image = cv2.imread(str(file), cv2.IMREAD_UNCHANGED)
         if image is None:
             raise ValueError(f"{file}: cannot be decoded as an image (corrupt or not an image)")
-        rgb = frame_to_rgb(image, bgr=True, source=str(file))
-        if hasattr(self, "shape") and rgb.shape != self.shape[1:]:
-            raise ValueError(f"{file}: size {rgb.shape[:2]} differs from the first image's "
-                             f"{self.shape[1:3]} (H, W)")
-        return rgb
-
-    def __getitem__(self, key) -> np.ndarray:
-        if isinstance(key, (int, np.integer)):
-            i = int(key)
-            if not -len(self) <= i < len(self):
-                raise IndexError(f"frame {i} out of range for {len(self)} frames")
-            return self._decode(i % len(self))
-        if isinstance(key, slice):
-            idx = range(*key.indices(len(self)))
-        elif isinstance(key, tuple) and key == ():
-            idx = range(len(self))
-        else:
-            idx = np.arange(len(self))[np.asarray(key)].reshape(-1).tolist()
-        frames = [self._decode(i) for i in idx]
-        if not frames:
-            return np.empty((0, *self.shape[1:]), np.uint8)
-        return np.stack(frames)
-
-    def __array__(self, dtype=None, copy=None):
-        arr = self[:]
-        return arr if dtype is None else arr.astype(dtype)
+        return self._check_size(frame_to_rgb(image, bgr=True, source=str(file)), str(file))
 
     def __repr__(self) -> str:
         return f"ImageSequence({len(self)} files, shape={self.shape})"

@@ -73,3 +73,57 @@ class SampleHoldSeries:
         else:
             values = np.stack([np.asarray(self.values[i]) for i in range(len(self.values))])
         return SampleHoldSeries(self.t_us.copy(), values, self.name)
+
+
+class LazyFrames:
+    """Base of read-only frame sequences decoded when indexed (image files, a bag's topic).
+
+    Array-like: ``len``, ``shape`` ``(N, H, W, 3)``, ``dtype`` uint8, ``ndim``; an int index
+    (negative allowed) returns one RGB frame ``(H, W, 3)`` (a copy), a slice, an index array or
+    ``()`` a stacked ``(K, H, W, 3)`` array. A subclass implements ``__len__`` and
+    ``_decode(i) -> (H, W, 3) uint8`` for ``0 ≤ i < len``, and calls :meth:`_init_shape` once
+    it can decode; :meth:`_check_size` refuses a frame whose size differs from the first.
+    """
+
+    dtype = np.dtype(np.uint8)
+    ndim = 4
+    shape: tuple[int, int, int, int]
+
+    def __len__(self) -> int:  # pragma: no cover - every subclass defines it
+        raise NotImplementedError
+
+    def _decode(self, i: int) -> np.ndarray:  # pragma: no cover - every subclass defines it
+        raise NotImplementedError
+
+    def _init_shape(self) -> None:
+        self.shape = (len(self), *self._decode(0).shape)
+
+    def _check_size(self, rgb: np.ndarray, source: str) -> np.ndarray:
+        """``rgb``, or a :class:`ValueError` naming ``source`` when its size is not the
+        first frame's."""
+        if hasattr(self, "shape") and rgb.shape != self.shape[1:]:
+            raise ValueError(f"{source}: size {rgb.shape[:2]} differs from the first frame's "
+                             f"{self.shape[1:3]} (H, W)")
+        return rgb
+
+    def __getitem__(self, key) -> np.ndarray:
+        n = len(self)
+        if isinstance(key, (int, np.integer)) and not isinstance(key, bool):
+            i = int(key)
+            if not -n <= i < n:
+                raise IndexError(f"frame {i} out of range for {n} frames")
+            return np.array(self._decode(i % n), copy=True)
+        if isinstance(key, slice):
+            idx = range(*key.indices(n))
+        elif isinstance(key, tuple) and key == ():
+            idx = range(n)
+        else:
+            idx = np.arange(n)[np.asarray(key)].reshape(-1).tolist()
+        frames = [self._decode(int(i)) for i in idx]
+        if not frames:
+            return np.empty((0, *self.shape[1:]), np.uint8)
+        return np.stack(frames)
+
+    def __array__(self, dtype=None, copy=None):
+        arr = self[:]
+        return arr if dtype is None else arr.astype(dtype)
