@@ -3,6 +3,13 @@
     python eval/dse.py --config configs/dse/span.yaml --out out/dse/span --jobs 2
     python eval/dse.py --config configs/dse/span.yaml --out out/dse/span --shard 3/8  # array job
     python eval/dse.py --config configs/dse/span.yaml --out out/dse/span --report-only
+    python eval/dse.py --config configs/dse/span.yaml --out out/dse/span --ray --jobs 8
+    python eval/dse.py --config configs/dse/span.yaml --out out/dse/span --ray auto --jobs 64
+
+With ``--ray`` each cell is a task on Ray (:func:`spikefuse.parallel.run_tasks`: a local
+instance, or the cluster at an address); the rows, and their order in ``results.csv``, are the
+process pool's. A cell that fails every attempt (``--retries``) is named on stderr and the
+script exits 1; its row is missing, so running again retries it.
 
 Cells (one setting on one sequence, :mod:`spikefuse.dse`) already in ``results.csv`` are
 skipped, so an interrupted sweep resumes and shards can share a folder (each appends its rows;
@@ -16,9 +23,9 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import json
 import sys
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -26,11 +33,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from spikefuse import dse  # noqa: E402
-
-
-def _run_one(args: tuple) -> dict:
-    cell, out = args
-    return dse.run_cell(cell, Path(out))
 
 
 def _group(rows: list[dict], key: str, others: list[str] = ()) -> dict:
@@ -150,7 +152,14 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--config", required=True, help="a configs/dse/*.yaml sweep")
     p.add_argument("--out", required=True, help="output folder (results.csv, report.md, …)")
-    p.add_argument("--jobs", type=int, default=1, help="parallel processes (1)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="parallel processes (1), or Ray actors with --ray")
+    p.add_argument("--ray", nargs="?", const=True, default=False, metavar="ADDRESS",
+                   help="run the cells on Ray: a local instance with --jobs CPUs, or the "
+                        "cluster at ADDRESS ('auto', 'ray://host:10001'); pip install -e "
+                        "'.[ray]'")
+    p.add_argument("--retries", type=int, default=1,
+                   help="extra attempts of a failed cell before it is reported (1)")
     p.add_argument("--shard", default=None, help="run only shard k/n of the cells")
     p.add_argument("--report-only", action="store_true", help="only write the report")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -182,24 +191,27 @@ def main(argv: list[str] | None = None) -> int:
         for seq in dict.fromkeys(c.sequence for c in todo):
             if seq.source == "sim":
                 dse.ensure_sim_sequence(out, seq)
-        from tqdm import tqdm
+        from spikefuse.parallel import TaskFailure, run_tasks
 
-        bar = tqdm(total=len(todo), disable=args.no_progress, unit="cell")
-        if args.jobs == 1:
-            for c in todo:
-                dse.write_rows(csv_path, [dse.run_cell(c, out)])
-                bar.update()
-        else:
-            with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-                futs = [pool.submit(_run_one, (c, str(out))) for c in todo]
-                for f in as_completed(futs):
-                    dse.write_rows(csv_path, [f.result()])
-                    bar.update()
-        bar.close()
+        failures = []
+        for _, row in run_tasks(todo, functools.partial(dse.CellRunner, str(out)),
+                                jobs=args.jobs, ray=args.ray, retries=args.retries,
+                                desc="cells", quiet=args.no_progress):
+            if isinstance(row, TaskFailure):
+                failures.append(row)
+            else:
+                dse.write_rows(csv_path, [row])
+        if failures:
+            print(f"{len(failures)} of {len(todo)} cells failed (their rows are missing; run "
+                  "again to retry them):", file=sys.stderr)
+            for f in failures:
+                cell = todo[f.index]
+                print(f"  {cell.sequence.name} {dict(cell.setting)}: {f.error}",
+                      file=sys.stderr)
     if not csv_path.exists():
         raise ValueError(f"{csv_path} does not exist: run the sweep first")
     print(report(out, sweep))
-    return 0
+    return 1 if not args.report_only and failures else 0
 
 
 if __name__ == "__main__":

@@ -54,14 +54,16 @@ GRID_DEFAULTS: dict[str, Any] = {"span": 10, "velocity_noise_percent": 0.0, "epo
 (else :class:`~spikefuse.fusion.FusionConfig`'s defaults)."""
 
 FIXED_KEYS = ("hist_bin", "velocity_step_px", "velocity_bin_px_s", "radius_px", "fusion",
-              "filter_preset")
+              "filter_preset", "snn_latency_ms")
 """Settings a sweep may fix: ``filter_preset`` (``rules`` or ``paper``,
 :func:`~spikefuse.snn.defaults.filter_preset`: its tables and its ``found`` rule at the grid's
 span and epoch; without it the filter is ``FilterConfig``'s defaults with the settings below
 and its own ``found``); the filter's histogram bin ``β`` (px, default 1); its velocity bin,
 either ``velocity_step_px`` (``Δ_v``, px swept per epoch, default 1) or ``velocity_bin_px_s``
 (a bin of that many px/s: ``Δ_v = velocity_bin_px_s · τ``, so that the table's bins mean the
-same self-velocities at every epoch length); the accuracy radius (px, 50) and
+same self-velocities at every epoch length); ``snn_latency_ms`` (the SNN's latency per epoch,
+ms; default: measured on the host, which moves the fused stream's timing a little from run to
+run); the accuracy radius (px, 50) and
 :class:`~spikefuse.fusion.FusionConfig` fields."""
 
 RESULT_COLUMNS = (
@@ -425,7 +427,10 @@ def run_cell(cell: Cell, out: Path) -> dict[str, Any]:
             if s[key] != "fixed":
                 fusion_kwargs[key] = float(s[key])
         fusion = FusionConfig(**fusion_kwargs)
+        snn_lat = fixed.get("snn_latency_ms")
         res = track_recording(rec, cfg, detect, int(round(float(lat) * 1000)), fusion,
+                              snn_latency_us=None if snn_lat is None else
+                              int(round(float(snn_lat) * 1000)),
                               radius_px=float(fixed.get("radius_px", 50.0)),
                               detect_by_index=True)
         if cache is not None:
@@ -449,6 +454,21 @@ def run_cell(cell: Cell, out: Path) -> dict[str, Any]:
     row["epochs"] = n_ep
     row["seconds"] = res.duration_us / 1e6
     return row
+
+
+class CellRunner:
+    """Runs cells of a sweep whose folder is ``out`` (one per worker of
+    :func:`spikefuse.parallel.run_tasks`: ``CellRunner(out)`` is its factory).
+
+    Args:
+        out: the sweep's output folder (sequences, detections).
+    """
+
+    def __init__(self, out: str | Path) -> None:
+        self.out = Path(out)
+
+    def __call__(self, cell: Cell) -> dict[str, Any]:
+        return run_cell(cell, self.out)
 
 
 def _measured_latency(out: Path, label: str, det, size: tuple[int, int]) -> float:

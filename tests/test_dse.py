@@ -131,3 +131,70 @@ def test_detector_label_follows_the_checkpoint_bytes(tmp_path):
     ckpt.write_bytes(b"two")
     b = dse.detector_label(str(ckpt), ckpt)
     assert a.startswith("mine-") and b.startswith("mine-") and a != b
+
+
+def _tiny_fixed_latency(tmp_path, seeds=(0, 1)):
+    text = yaml.safe_load((ROOT / "configs" / "dse" / "tiny.yaml").read_text())
+    text["sources"]["sim"]["seeds"] = list(seeds)
+    text["fixed"]["snn_latency_ms"] = 0.2  # measured latencies would move the fused timing
+    path = tmp_path / "tiny_fixed.yaml"
+    path.write_text(yaml.safe_dump(text))
+    return path
+
+
+def _rows(folder):
+    with (folder / "results.csv").open() as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_pool_rows_equal_in_process_rows_in_order(tmp_path, dse_script):
+    cfg = _tiny_fixed_latency(tmp_path)
+    for name, jobs in (("one", "1"), ("pool", "2")):
+        assert dse_script.main(["--config", str(cfg), "--out", str(tmp_path / name),
+                                "--no-progress", "--jobs", jobs]) == 0
+    one, pool = _rows(tmp_path / "one"), _rows(tmp_path / "pool")
+    assert len(one) == 4 and one == pool
+
+
+def test_a_failing_cell_is_named_and_its_row_left_out(tmp_path, dse_script, capsys,
+                                                      monkeypatch):
+    real = dse.run_cell
+
+    def flaky(cell, out):
+        if cell.sequence.name.endswith("seed1") and dict(cell.setting)["span"] == 8:
+            raise RuntimeError("simulated worker failure")
+        return real(cell, out)
+
+    monkeypatch.setattr(dse, "run_cell", flaky)
+    cfg = _tiny_fixed_latency(tmp_path)
+    args = ["--config", str(cfg), "--out", str(tmp_path / "f"), "--no-progress"]
+    assert dse_script.main(args) == 1
+    err = capsys.readouterr().err
+    assert "1 of 4 cells failed" in err and "seed1" in err and "simulated worker failure" in err
+    assert len(_rows(tmp_path / "f")) == 3
+    monkeypatch.setattr(dse, "run_cell", real)
+    assert dse_script.main(args) == 0  # run again: only the failed cell runs
+    assert "3 done, 1 to run" in capsys.readouterr().out
+    cells = dse.expand_cells(dse.load_sweep(cfg), dse.list_sequences(dse.load_sweep(cfg)))
+    assert sorted(r["cell_id"] for r in _rows(tmp_path / "f")) == sorted(c.cell_id
+                                                                         for c in cells)
+
+
+@pytest.mark.slow
+def test_ray_rows_equal_the_pools_and_resume_either_way(tmp_path, dse_script, capsys):
+    pytest.importorskip("ray", reason="Ray is an extra: pip install -e '.[ray]'")
+    cfg = _tiny_fixed_latency(tmp_path)
+    base = ["--config", str(cfg), "--no-progress", "--jobs", "2"]
+    assert dse_script.main([*base, "--out", str(tmp_path / "pool")]) == 0
+    assert dse_script.main([*base, "--out", str(tmp_path / "ray"), "--ray"]) == 0
+    assert _rows(tmp_path / "ray") == _rows(tmp_path / "pool")
+    # a Ray-started folder resumed by the pool, and a pool-started one by Ray
+    key = lambda r: r["cell_id"]  # noqa: E731
+    for first, then, name in ((["--ray"], [], "r2p"), ([], ["--ray"], "p2r")):
+        out = tmp_path / name
+        assert dse_script.main([*base, "--out", str(out), "--shard", "1/2", *first]) == 0
+        n = len(_rows(out))
+        capsys.readouterr()
+        assert dse_script.main([*base, "--out", str(out), *then]) == 0
+        assert f"{n} done, {4 - n} to run" in capsys.readouterr().out
+        assert sorted(_rows(out), key=key) == sorted(_rows(tmp_path / "pool"), key=key)
