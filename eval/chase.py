@@ -14,9 +14,10 @@ accuracy, throughput, latency; with both modes, fused against CNN-only run by ru
 shorter / equal, sign test),
 ``paths_<world>.png`` (Fig. 6-like: top-view paths per mode and the distance against time, one
 trajectory and seed) and ``accuracy_latency.png`` (Fig. 7-like, every run) are written.
-``--jobs`` runs chases in parallel processes (each with one torch thread). The CNN is the
-shipped detector alone (``--verifier none``, the default here): with its verifier, trained on
-real videos, the CNN-only chases kept the prey in view less in the dense forest
+``--jobs`` runs chases in parallel processes (each with one torch thread, loading the detector
+and building each world once; on 2 CPUs with 2 processes each render uses one thread). The CNN
+is the shipped detector alone (``--verifier none``, the default here): with its verifier,
+trained on real videos, the CNN-only chases kept the prey in view less in the dense forest
 (docs/results.md); it finds a drone at a top score ≥ 0.4 (``--score-threshold``;
 :data:`~spikefuse.sim.chase_protocol.CHASE_SCORE_THRESHOLD`, chosen on other seeds' frames).
 The CNN's latency is the protocol's, 118 ms given
@@ -216,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
                     ChaseConfig().readout, **readout_overrides))}
     csv_path = out / "results.csv"
     done: dict[tuple, dict] = {}
-    fields = [*ROW_COLUMNS, "wall_s"]
+    fields = [*ROW_COLUMNS, "wall_s", "cpu_s"]
     if csv_path.exists():
         with csv_path.open() as fh:
             reader = csv.DictReader(fh)
@@ -294,7 +295,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"[{k}/{len(jobs)}] {row['world']} {row['trajectory']} seed {row['seed']}"
                   f" {row['mode']}: in view {row['in_view']:.0%}, escapes "
                   f"{row['escapes']}, tracking {row['tracking_accuracy']:.3f} "
-                  f"({row['wall_s']:.0f} s)", flush=True)
+                  f"({row['wall_s']:.0f} s, {row['cpu_s']:.0f} s CPU)", flush=True)
 
     rows = list(done.values())
     table = format_rows(summarize_chases(rows), SUMMARY_COLUMNS)

@@ -36,7 +36,9 @@ import argparse
 import csv
 import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from spikefuse.cli.inputs import finite_float
 from spikefuse.cli.outputs import check_output_folder
@@ -101,6 +103,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also write each sequence's full HDF5 recording")
     parser.add_argument("--overwrite", action="store_true",
                         help="write into a folder that already holds a dataset")
+    parser.add_argument("--jobs", type=int, default=1,
+                        help="sequences simulated at once: processes (1), or Ray actors with "
+                             "--ray")
+    parser.add_argument("--ray", nargs="?", const=True, default=False, metavar="ADDRESS",
+                        help="simulate on Ray: a local instance with --jobs CPUs, or the "
+                             "cluster at ADDRESS ('auto', 'ray://host:10001'); the output "
+                             "folder must be on storage every machine shares")
+    parser.add_argument("--retries", type=int, default=1,
+                        help="extra attempts of a failed sequence (1)")
     parser.add_argument("--start-spread", type=finite_float, default=15.0, metavar="DEG",
                         help="seeded spread of the prey's start bearing (±DEG) and elevation "
                              "(±DEG/2), for variety (default 15; 0 = straight ahead)")
@@ -123,18 +134,83 @@ def write_label_csv(path: Path, present, boxes) -> None:
                 w.writerow([i, 0, "", "", "", ""])
 
 
-def run(args: argparse.Namespace) -> int:
+@dataclass(frozen=True)
+class SequenceTask:
+    """One sequence of a dataset: what :func:`simulate_sequence` makes.
+
+    Attributes:
+        out: the dataset folder (``videos/``, ``labels/``, ``recordings/`` exist).
+        world: the world's name or YAML path.
+        trajectory: the prey trajectory's kind.
+        seed: the seed.
+        config: the simulation settings (:class:`~spikefuse.sim.simulate.SimConfig`).
+        recordings: also write the whole recording.
+    """
+
+    out: str
+    world: str
+    trajectory: str
+    seed: int
+    config: Any
+    recordings: bool
+
+
+def simulate_sequence(task: SequenceTask) -> dict[str, Any]:
+    """Simulates one sequence and writes its video, labels (and recording); returns its
+    ``index.csv`` row."""
     import numpy as np
-    from tqdm import tqdm
 
     from spikefuse.events.hdf5 import read_hdf5
     from spikefuse.sim.simulate import frame_labels, simulate
+
+    out, cfg = Path(task.out), task.config
+    name = sequence_name(task.world, task.trajectory, task.seed)
+    video_path = out / "videos" / f"{name}.mp4"
+    rec_path = out / "recordings" / f"{name}.h5" if task.recordings else None
+    video = Mp4Writer(video_path, cfg.fps, overwrite=True)
+    try:
+        rec = simulate(cfg, rec_path, progress=False, overwrite=True, on_frame=video)
+    except BaseException:
+        video.abort()
+        raise
+    video.close()
+    with rec:
+        _, present, boxes = frame_labels(rec)
+        gt = rec.ground_truth
+        frame_idx = np.searchsorted(gt.t_us, rec.frames.t_us)
+        dist = gt.distance_m[frame_idx][present]
+    if rec_path is not None:  # frames are embedded; check the file opens
+        read_hdf5(rec_path).close()
+    write_label_csv(out / "labels" / f"{name}.csv", present, boxes)
+    n = int(present.size)
+    return {
+        "video": name, "class": "drone",
+        "distance_bin": distance_bin(float(np.median(dist)) if dist.size else np.inf),
+        "drone_type": f"synthetic quadrotor (span {cfg.prey_span_m:.2f} m)",
+        "labelled_frames": n, "video_frames": n, "label_rows": n,
+        "width": cfg.width, "height": cfg.height, "fps": f"{cfg.fps:.2f}",
+        "world": Path(task.world).stem, "trajectory": task.trajectory, "seed": task.seed,
+        "prey_speed_m_s": cfg.trajectory.speed_m_s, "predator": cfg.predator.kind,
+        "visible_frames": int(present.sum()),
+        "recording": "" if rec_path is None else f"recordings/{name}.h5",
+    }
+
+
+def sequence_runner():
+    """:func:`spikefuse.parallel.run_tasks`' factory for :func:`simulate_sequence`."""
+    return simulate_sequence
+
+
+def run(args: argparse.Namespace) -> int:
+    from spikefuse.parallel import TaskFailure, run_tasks
     from spikefuse.sim.world import load_world
 
     out = check_output_folder(Path(args.out), "the dataset is a folder")
     seeds = parse_seeds(args.seeds)
     if args.seconds <= 0:
         raise ValueError("--seconds must be > 0")
+    if args.jobs < 1:
+        raise ValueError(f"--jobs must be ≥ 1; got {args.jobs}")
     if (out / "index.csv").exists() and not args.overwrite:
         raise ValueError(f"{out} already holds a dataset (index.csv); pass --overwrite")
     jobs = [(w, tr, s) for w in args.worlds for tr in args.trajectories for s in seeds]
@@ -149,43 +225,20 @@ def run(args: argparse.Namespace) -> int:
         load_world(cfg.world, **dict(cfg.world_overrides))
     for sub in ("videos", "labels") + (("recordings",) if args.recordings else ()):
         (out / sub).mkdir(parents=True, exist_ok=True)
-    rows = []
+    tasks = [SequenceTask(str(out), w, tr, s, cfg, bool(args.recordings))
+             for (w, tr, s), cfg in zip(jobs, configs, strict=True)]
     start = time.perf_counter()
-    bar = tqdm(list(zip(jobs, configs, strict=True)), unit="seq", desc="dataset",
-               disable=args.no_progress)
-    for (world, traj, seed), cfg in bar:
-        name = sequence_name(world, traj, seed)
-        bar.set_postfix_str(name)
-        video_path = out / "videos" / f"{name}.mp4"
-        rec_path = out / "recordings" / f"{name}.h5" if args.recordings else None
-        video = Mp4Writer(video_path, cfg.fps, overwrite=True)
-        try:
-            rec = simulate(cfg, rec_path, progress=False, overwrite=True, on_frame=video)
-        except BaseException:
-            video.abort()
-            raise
-        video.close()
-        with rec:
-            _, present, boxes = frame_labels(rec)
-            gt = rec.ground_truth
-            frame_idx = np.searchsorted(gt.t_us, rec.frames.t_us)
-            dist = gt.distance_m[frame_idx][present]
-        if rec_path is not None:  # frames are embedded; check the file opens
-            read_hdf5(rec_path).close()
-        write_label_csv(out / "labels" / f"{name}.csv", present, boxes)
-        n = int(present.size)
-        rows.append({
-            "video": name, "class": "drone",
-            "distance_bin": distance_bin(float(np.median(dist)) if dist.size else np.inf),
-            "drone_type": f"synthetic quadrotor (span {cfg.prey_span_m:.2f} m)",
-            "labelled_frames": n, "video_frames": n, "label_rows": n,
-            "width": cfg.width, "height": cfg.height, "fps": f"{cfg.fps:.2f}",
-            "world": Path(world).stem, "trajectory": traj, "seed": seed,
-            "prey_speed_m_s": cfg.trajectory.speed_m_s, "predator": cfg.predator.kind,
-            "visible_frames": int(present.sum()),
-            "recording": "" if rec_path is None else f"recordings/{name}.h5",
-        })
-    bar.close()
+    rows, failures = [], []
+    for _, row in run_tasks(tasks, sequence_runner, jobs=args.jobs, ray=args.ray,
+                            retries=args.retries, desc="dataset",
+                            quiet=args.no_progress or getattr(args, "quiet", False)):
+        (failures if isinstance(row, TaskFailure) else rows).append(row)
+    if failures:
+        names = ", ".join(sequence_name(tasks[f.index].world, tasks[f.index].trajectory,
+                                        tasks[f.index].seed) + f" ({f.error})"
+                          for f in failures)
+        raise ValueError(f"{len(failures)} of {len(tasks)} sequences failed after "
+                         f"{args.retries + 1} attempts, no index.csv written: {names}")
     from spikefuse.events.labels import INDEX_COLUMNS
 
     with (out / "index.csv").open("w", newline="") as fh:
@@ -204,5 +257,6 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["HELP", "INDEX_EXTRA_COLUMNS", "add_arguments", "distance_bin", "parse_seeds",
-           "run", "sequence_name", "write_label_csv"]
+__all__ = ["HELP", "INDEX_EXTRA_COLUMNS", "SequenceTask", "add_arguments", "distance_bin",
+           "parse_seeds", "run", "sequence_name", "sequence_runner", "simulate_sequence",
+           "write_label_csv"]

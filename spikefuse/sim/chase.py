@@ -183,6 +183,21 @@ class ChaseConfig:
         return CnnSchedule(mode="adaptive", trigger_on_suspicion=True)
 
 
+def fused_steers_as_cnn_track(config: ChaseConfig) -> bool:
+    """Whether a ``fused`` chase with these settings is the ``cnn-track`` chase: the tracker
+    is never offered the event readout (``tracker.events_when == "never"``, the default) and
+    the readout would update it (``readout_applies``), so the two fly the same computation,
+    chase for chase (the readout is not even computed).
+
+    Args:
+        config: the chase settings (their ``mode`` is ignored).
+
+    Returns:
+        ``True`` when the ``fused`` and ``cnn-track`` chases of these settings are the same.
+    """
+    return config.tracker.events_when == "never" and config.readout_applies
+
+
 def measure_filter_latency_ms(cfg: FilterConfig, events_per_s: float = 1.28e6,
                               epochs: int = 30, seed: int = 0) -> float:
     """Median host time (ms) of one filter epoch on uniform random events at the paper's
@@ -534,7 +549,9 @@ def run_chase(sim_config: Any, chase: ChaseConfig, detect: Callable[[Any], Detec
               oracle: bool = False, filter_config: FilterConfig | None = None,
               out_path: Any = None, progress: bool = False,
               on_frame: Callable[[int, np.ndarray], None] | None = None,
-              radius_px: float = 50.0) -> tuple[ChaseResult, ChaseController, Recording]:
+              radius_px: float = 50.0, *, world: Any = None,
+              render_threads: int | None = None
+              ) -> tuple[ChaseResult, ChaseController, Recording]:
     """Simulates one closed-loop chase and scores it.
 
     The sim's control rate is set to one tick per epoch (``1e6 / epoch_us`` Hz).
@@ -549,6 +566,10 @@ def run_chase(sim_config: Any, chase: ChaseConfig, detect: Callable[[Any], Detec
         progress: show the sim's progress bar.
         on_frame: passed to :func:`~spikefuse.sim.simulate.simulate`.
         radius_px: accuracy radius, px.
+        world: the sim's :class:`~spikefuse.sim.world.World`, built beforehand (``None``: the
+            sim builds it; see :func:`~spikefuse.sim.simulate.simulate`).
+        render_threads: threads of each render (``None``: the CPUs this process may run on;
+            the chase does not depend on it).
 
     Returns:
         ``(result, controller, recording)``; close the recording when file-backed.
@@ -567,9 +588,10 @@ def run_chase(sim_config: Any, chase: ChaseConfig, detect: Callable[[Any], Detec
     intr = default_intrinsics(cfg.width, cfg.height, cfg.hfov_deg)
     controller = ChaseController(chase, fcfg, intr, detect, oracle=oracle)
     recording = simulate(cfg, out_path, controller=controller, progress=progress,
-                         on_frame=on_frame)
+                         on_frame=on_frame, world=world, render_threads=render_threads)
     return score_chase(controller, recording, cfg, radius_px), controller, recording
 
 
 __all__ = ["CHASE_MODES", "ChaseConfig", "ChaseController", "ChaseResult", "count_escapes",
-           "measure_filter_latency_ms", "oracle_detector", "run_chase", "score_chase"]
+           "fused_steers_as_cnn_track", "measure_filter_latency_ms", "oracle_detector",
+           "run_chase", "score_chase"]

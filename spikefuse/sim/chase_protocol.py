@@ -4,9 +4,10 @@ forest.
 The paper's protocol (section 3.1): four evasive trajectories × the sparse and the dense forest
 × three seeds, each chase flown twice from the same start — steering on the CNN alone and on
 the fusion, with the CNN's latency given (:data:`PROTOCOL_CNN_LATENCY_MS`). ``eval/chase.py``
-runs it (and resumes it); ``spikefuse demo`` runs it by default. Both build
-:class:`ChaseJob` s and call :func:`run_chase_jobs`, so a demo chase and the same protocol
-chase are the same computation.
+runs it (and resumes it); ``spikefuse demo`` runs a part of it by default and all of it with
+``--full``. Both build :class:`ChaseJob` s and call :func:`run_chase_jobs`, so a demo chase and
+the same protocol chase are the same computation. Each process flies its chases with one
+:class:`ChaseWorker`, which loads the detector and builds each world once.
 """
 
 from __future__ import annotations
@@ -275,45 +276,140 @@ def chase_setup(job: ChaseJob) -> tuple[Any, Any, Any]:
     return sim, fcfg, chase
 
 
-def run_chase_job(job: ChaseJob) -> tuple[dict[str, Any], Any]:
+class ChaseWorker:
+    """Flies chases in one process, keeping what they share: each detector loaded once (per
+    checkpoint, score threshold and verifier; torch on one thread) and each world built once (per
+    world and seed, the last ``max_worlds``). A chase it flies is the chase a fresh process
+    flies: the same row and trace but for the columns measured on the host (``wall_s``,
+    ``cpu_s``, the SNN's latency in ``median_latency_ms`` and ``fused_latency_ms``).
+
+    Args:
+        render_threads: threads of each render (``None``: the CPUs this process may run on);
+            the chases do not depend on it.
+        max_worlds: built worlds kept (≥ 1; about 5 MB each).
+
+    Raises:
+        ValueError: for ``render_threads`` or ``max_worlds`` < 1.
+    """
+
+    def __init__(self, render_threads: int | None = None, max_worlds: int = 6) -> None:
+        if render_threads is not None and int(render_threads) < 1:
+            raise ValueError(f"render_threads must be ≥ 1 (or None); got {render_threads!r}")
+        if int(max_worlds) < 1:
+            raise ValueError(f"max_worlds must be ≥ 1; got {max_worlds!r}")
+        self.render_threads = None if render_threads is None else int(render_threads)
+        self.max_worlds = int(max_worlds)
+        self._detectors: dict[tuple[str | None, float, str], Any] = {}
+        self._worlds: dict[tuple[Any, int], Any] = {}
+
+    def detector(self, job: ChaseJob) -> Any:
+        """The job's CNN: a fresh :func:`~spikefuse.sim.chase.oracle_detector` (it draws from
+        its own generator) or the job's :class:`~spikefuse.detect.infer.FrameDetector`,
+        loaded on first use (it keeps no state between frames), torch set to one thread
+        (torch is imported only for a detector)."""
+        if job.oracle:
+            from spikefuse.sim.chase import oracle_detector
+
+            return oracle_detector(seed=job.seed)
+        import torch
+
+        torch.set_num_threads(1)
+        key = (job.detector, float(job.score_threshold), str(job.verifier))
+        if key not in self._detectors:
+            from spikefuse.detect.infer import FrameDetector
+
+            self._detectors[key] = FrameDetector.from_checkpoint(
+                job.detector, score_threshold=job.score_threshold, verifier=job.verifier)
+        return self._detectors[key]
+
+    def world(self, sim: Any) -> Any:
+        """The :class:`~spikefuse.sim.world.World` of a
+        :class:`~spikefuse.sim.simulate.SimConfig`, built on first use (the oldest kept one
+        dropped beyond ``max_worlds``); worlds are read-only."""
+        from spikefuse.sim.world import World, load_world
+
+        config = load_world(sim.world, **dict(sim.world_overrides))
+        seed = sim.seed if sim.world_seed is None else sim.world_seed
+        key = (config, int(seed))
+        if key not in self._worlds:
+            while len(self._worlds) >= self.max_worlds:
+                del self._worlds[next(iter(self._worlds))]
+            self._worlds[key] = World.build(config, seed)
+        return self._worlds[key]
+
+    def run(self, job: ChaseJob) -> tuple[dict[str, Any], Any]:
+        """Flies and scores one chase here (see :func:`run_chase_job`)."""
+        from spikefuse.sim.chase import run_chase
+        from spikefuse.sim.chase_report import ChaseTrace, chase_row, write_chase_video
+
+        detect = self.detector(job)
+        sim, fcfg, chase = chase_setup(job)
+        frames: list[tuple[int, np.ndarray]] = []
+        on_frame = (lambda t, rgb: frames.append((t, rgb.copy()))) if job.video_path else None
+        t0, cpu0 = time.perf_counter(), time.process_time()
+        res, controller, recording = run_chase(sim, chase, detect, oracle=job.oracle,
+                                               filter_config=fcfg, on_frame=on_frame,
+                                               world=self.world(sim),
+                                               render_threads=self.render_threads)
+        row = chase_row(res, world=job.world, trajectory=job.trajectory, seed=job.seed)
+        row["wall_s"] = time.perf_counter() - t0
+        row["cpu_s"] = time.process_time() - cpu0
+        if job.video_path:
+            write_chase_video(job.video_path, frames, controller, recording)
+        return row, ChaseTrace.from_result(res)
+
+
+def run_chase_job(job: ChaseJob, render_threads: int | None = None
+                  ) -> tuple[dict[str, Any], Any]:
     """Flies and scores one chase (in this process, one torch thread).
 
     Args:
         job: the chase.
+        render_threads: threads of each render (``None``: the CPUs this process may run on).
 
     Returns:
-        ``(row, trace)``: its :func:`~spikefuse.sim.chase_report.chase_row` (with ``wall_s``,
-        the seconds it took here) and its :class:`~spikefuse.sim.chase_report.ChaseTrace`.
+        ``(row, trace)``: its :func:`~spikefuse.sim.chase_report.chase_row` (with ``wall_s``
+        and ``cpu_s``, the seconds it took here, on the clock and of this process's CPU time)
+        and its :class:`~spikefuse.sim.chase_report.ChaseTrace`.
     """
-    import torch
+    return ChaseWorker(render_threads).run(job)
 
-    from spikefuse.sim.chase import oracle_detector, run_chase
-    from spikefuse.sim.chase_report import ChaseTrace, chase_row, write_chase_video
 
-    torch.set_num_threads(1)
-    if job.oracle:
-        detect = oracle_detector(seed=job.seed)
-    else:
-        from spikefuse.detect.infer import FrameDetector
+_PROCESS_WORKER: ChaseWorker | None = None
+"""The :class:`ChaseWorker` of a worker process of :func:`run_chase_jobs`, set once by the
+pool's initializer (:func:`_init_chase_process`); ``None`` in any other process."""
 
-        detect = FrameDetector.from_checkpoint(job.detector, score_threshold=job.score_threshold,
-                                               verifier=job.verifier)
-    sim, fcfg, chase = chase_setup(job)
-    frames: list[tuple[int, np.ndarray]] = []
-    on_frame = (lambda t, rgb: frames.append((t, rgb.copy()))) if job.video_path else None
-    t0 = time.perf_counter()
-    res, controller, recording = run_chase(sim, chase, detect, oracle=job.oracle,
-                                           filter_config=fcfg, on_frame=on_frame)
-    row = chase_row(res, world=job.world, trajectory=job.trajectory, seed=job.seed)
-    row["wall_s"] = time.perf_counter() - t0
-    if job.video_path:
-        write_chase_video(job.video_path, frames, controller, recording)
-    return row, ChaseTrace.from_result(res)
+
+def _init_chase_process(render_threads: int) -> None:
+    """The pool's initializer: this worker process's :class:`ChaseWorker`."""
+    global _PROCESS_WORKER
+    _PROCESS_WORKER = ChaseWorker(render_threads)
+
+
+def _run_in_chase_process(job: ChaseJob) -> tuple[dict[str, Any], Any]:
+    """One chase in a worker process, by its :class:`ChaseWorker`."""
+    if _PROCESS_WORKER is None:
+        raise RuntimeError("not a chase worker process (run_chase_jobs initializes them)")
+    return _PROCESS_WORKER.run(job)
+
+
+def worker_render_threads(processes: int) -> int:
+    """Threads of each render in ``processes`` chase processes: this process's CPUs shared
+    out between them, at least 1 (on 2 CPUs with 2 processes, 1: more only adds hand-overs
+    between threads that compete for the same cores)."""
+    from spikefuse.sim.render import default_render_threads
+
+    return max(1, default_render_threads() // max(1, int(processes)))
 
 
 def run_chase_jobs(jobs: Sequence[ChaseJob], processes: int = 1
                    ) -> Iterator[tuple[ChaseJob, dict[str, Any], Any]]:
     """Runs chases, in ``processes`` worker processes (each one torch thread) or, with 1, here.
+
+    Each process flies its chases with one :class:`ChaseWorker` (the detector loaded and the
+    worlds built once per process; with several processes each render uses
+    :func:`worker_render_threads` threads); the rows and traces are those of chases flown one
+    per fresh process.
 
     Args:
         jobs: the chases.
@@ -328,11 +424,13 @@ def run_chase_jobs(jobs: Sequence[ChaseJob], processes: int = 1
     if processes < 1:
         raise ValueError(f"processes must be ≥ 1; got {processes}")
     if processes == 1 or len(jobs) <= 1:
+        worker = ChaseWorker()
         for job in jobs:
-            yield (job, *run_chase_job(job))
+            yield (job, *worker.run(job))
         return
-    with ProcessPoolExecutor(max_workers=processes) as pool:
-        futures = {pool.submit(run_chase_job, job): job for job in jobs}
+    with ProcessPoolExecutor(max_workers=processes, initializer=_init_chase_process,
+                             initargs=(worker_render_threads(processes),)) as pool:
+        futures = {pool.submit(_run_in_chase_process, job): job for job in jobs}
         try:
             for fut in as_completed(futures):
                 yield (futures[fut], *fut.result())
@@ -353,9 +451,9 @@ SUMMARY_MODE_ORDER = ("cnn", "cnn-track", "alg2", "falanga", "fused", "snn")
 """The order of the modes in the protocol's table (baselines first)."""
 
 PROTOCOL_MODES = ("cnn", "cnn-track", "alg2", "fused", "falanga")
-"""The modes ``eval/chase.py`` and the demo fly by default: the paper's CNN-only, the strong
-baseline (CNN + tracker), Algorithm 2, the tracker with events where they help, and the
-tracker with Falanga et al.'s event baseline in the same gate."""
+"""The modes ``eval/chase.py`` flies by default (``spikefuse demo --full`` too): the paper's
+CNN-only, the strong baseline (CNN + tracker), Algorithm 2, the tracker with events where they
+help, and the tracker with Falanga et al.'s event baseline in the same gate."""
 
 
 PAIRED_MODES = (("cnn-track", "fused"), ("cnn", "cnn-track"), ("cnn", "fused"),
@@ -404,6 +502,6 @@ def summarize_chases(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
 __all__ = ["CHASE_SCORE_THRESHOLD", "PRE_RECORD_SCORE_THRESHOLD", "PROTOCOL_CNN_LATENCY_MS",
            "PROTOCOL_SECONDS", "PROTOCOL_SEEDS", "PROTOCOL_TRAJECTORIES", "PROTOCOL_WORLDS",
            "PAIRED_MODES", "PROTOCOL_MODES", "SUMMARY_COLUMNS", "SUMMARY_MODE_ORDER", "ChaseJob",
-           "chase_cnn_latency_ms", "chase_fusion", "chase_setup",
+           "ChaseWorker", "chase_cnn_latency_ms", "chase_fusion", "chase_setup",
            "check_chase_settings", "measure_chase_cnn_latency_ms", "row_key", "run_chase_job",
-           "run_chase_jobs", "summarize_chases"]
+           "run_chase_jobs", "summarize_chases", "worker_render_threads"]

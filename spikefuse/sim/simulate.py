@@ -41,8 +41,9 @@ ticks its pose at any instant is computed exactly from the tick's state.
 Determinism: everything random (world layout, trajectory, DVS thresholds and noise, IMU noise,
 depth noise, velocity noise, linear-velocity noise) derives from ``SimConfig.seed``; one config
 gives the same streams bit for bit. With ``out_path`` the recording is streamed into
-:class:`~spikefuse.events.hdf5_writer.Hdf5RecordingWriter` as it is made (events, frames and depth maps
-never accumulate in memory) and the file is re-opened lazily for the returned recording.
+:class:`~spikefuse.events.hdf5_writer.Hdf5RecordingWriter` as it is made (events, frames and
+depth maps never accumulate in memory) and the file is re-opened lazily for the returned
+recording.
 """
 
 from __future__ import annotations
@@ -771,6 +772,7 @@ def simulate(
     stats: dict | None = None,
     compression: str | None = "blosc-lz4",
     render_threads: int | None = None,
+    world: World | None = None,
 ) -> Recording:
     """Runs one simulation.
 
@@ -797,13 +799,19 @@ def simulate(
         render_threads: threads of each render (:class:`~spikefuse.sim.render.Renderer`'s
             ``num_threads``; ``None``: the CPUs the process may run on). The recording does
             not depend on it.
+        world: the :class:`~spikefuse.sim.world.World` ``cfg`` names, built beforehand (e.g.
+            once for the chases a process flies in it); ``None`` builds it here. Its config
+            and seed must be ``cfg``'s (``load_world(cfg.world, **cfg.world_overrides)`` and
+            ``cfg.world_seed``, else ``cfg.seed``); the recording does not depend on who
+            built it.
 
     Returns:
         The :class:`~spikefuse.events.recording.Recording` (file-backed and lazy when
         ``out_path`` is given: close it when done).
 
     Raises:
-        ValueError: on invalid settings or when ``out_path`` exists without ``overwrite``.
+        ValueError: on invalid settings, when ``out_path`` exists without ``overwrite``, or
+            for a ``world`` built from other settings.
     """
     wall0 = time.perf_counter()
     timers = {"render_s": 0.0, "dvs_s": 0.0, "gt_s": 0.0, "write_s": 0.0}
@@ -811,7 +819,13 @@ def simulate(
     width, height = cfg.sensor_size
     world_cfg = load_world(cfg.world, **dict(cfg.world_overrides))
     world_seed = cfg.seed if cfg.world_seed is None else cfg.world_seed
-    world = World.build(world_cfg, world_seed)
+    if world is None:
+        world = World.build(world_cfg, world_seed)
+    elif world.config != world_cfg or world.seed != world_seed:
+        raise ValueError(f"the world given was built from {world.config.name!r} with seed "
+                         f"{world.seed}; this simulation's is {world_cfg.name!r} with seed "
+                         f"{world_seed} (or other settings): build it with "
+                         "World.build(load_world(cfg.world, **cfg.world_overrides), seed)")
     shape = DroneShape(span_m=cfg.prey_span_m)
     renderer = Renderer(world, intr, prey_shape=shape, supersample=cfg.supersample,
                         num_threads=render_threads)

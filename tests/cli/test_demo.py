@@ -59,7 +59,8 @@ def test_demo_runs_the_cells_writes_its_outputs_and_keeps_them(tmp_path, capsys)
                                                       ("sparse-forest", "1")}
     assert len(rows) == 8
     printed = capsys.readouterr().out
-    assert "seeds 0, 1" in printed
+    assert "world sparse-forest × 2 trajectories (straight, escape) × 2 seeds (0, 1) × 2 modes " \
+        "(cnn, fused)" in printed
     assert "latency 118.0 ms (given, the protocol's)" in printed
     # a CNN output comes 118 ms after the latest frame (30 fps) when the engine took it
     assert all(118.0 <= float(r["median_latency_ms"]) <= 118.0 + 1000 / 30
@@ -116,3 +117,35 @@ def test_a_measured_latency_times_the_shipped_detector_and_is_used(tmp_path, cap
     with (out / "results.csv").open() as fh:
         cnn = [r for r in csv.DictReader(fh) if r["mode"] == "cnn"]
     assert all(30.0 <= float(r["median_latency_ms"]) <= 30.0 + 1000 / 30 for r in cnn)
+
+
+def test_the_printout_names_the_part_flown(tmp_path, capsys, monkeypatch):
+    from spikefuse.cli.demo_cmd import describe_part
+    from spikefuse.sim import chase
+
+    worlds = ["sparse-forest", "dense-forest"]
+    assert describe_part(worlds, ["zigzag", "escape"], [0], ["cnn", "alg2", "fused"], True) == (
+        "12 chases, the demo's default part of the protocol (--full: the whole, 120 chases): "
+        "2 worlds (sparse-forest, dense-forest) × 2 trajectories (zigzag, escape) × seed 0 × "
+        "3 modes (cnn, alg2, fused); at these tracker settings the event readout is never "
+        "offered, so fused flies the cnn-track chases (cnn-track not flown)")
+    full = describe_part(worlds, ["straight", "sinusoid", "zigzag", "escape"], [0, 1, 2],
+                         ["cnn", "cnn-track", "alg2", "fused", "falanga"], False)
+    assert full == ("120 chases, the whole protocol: 2 worlds (sparse-forest, dense-forest) × "
+                    "4 trajectories (straight, sinusoid, zigzag, escape) × 3 seeds (0, 1, 2) × "
+                    "5 modes (cnn, cnn-track, alg2, fused, falanga)")
+    # both flown: the chases are compared row by row (the SNN's latency pinned: it is measured
+    # per chase, and a CNN result's hand-over epoch may depend on it)
+    monkeypatch.setattr(chase, "measure_filter_latency_ms", lambda cfg: 0.08)
+    out = tmp_path / "demo"
+    assert main(["demo", "--oracle", "--seconds", "0.5", "--size", "96x72", "--worlds",
+                 "dense-forest", "--trajectories", "escape", "--jobs", "1", "--modes",
+                 "cnn-track", "fused", "--cnn-latency-ms", "30", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    part = ("2 chases, a part of the protocol chosen by the flags (the whole: --full, 120 "
+            "chases): world dense-forest × trajectory escape × seed 0 × 2 modes (cnn-track, "
+            "fused); at these tracker settings the event readout is never offered, so fused "
+            "flies the cnn-track chases (both flown, compared below)")
+    assert f"[2/3] {part}\n" in printed
+    assert f"[3/3] closed-loop chases: {part}\n" in printed
+    assert "fused and cnn-track: 1 of 1 chases alike row for row" in printed

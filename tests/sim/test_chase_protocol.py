@@ -22,14 +22,16 @@ from spikefuse.sim.chase_protocol import (
     ChaseJob,
     chase_cnn_latency_ms,
     chase_fusion,
+    chase_setup,
     row_key,
+    run_chase_job,
     run_chase_jobs,
     summarize_chases,
 )
 from spikefuse.sim.chase_report import ChaseTrace, protocol_points
 
-TIMED = ("wall_s", "median_latency_ms", "fused_latency_ms")
-"""Row columns with this host's measured SNN latency or wall time in them."""
+TIMED = ("wall_s", "cpu_s", "median_latency_ms", "fused_latency_ms")
+"""Row columns with this host's measured SNN latency, wall or CPU time in them."""
 
 TINY = {"seconds": 0.3, "size": (96, 72), "oracle": True, "latency_ms": 30.0}
 
@@ -145,13 +147,22 @@ def test_the_demo_spells_the_protocol_as_this_module():
     demo_cmd.add_arguments(parser)
     defaults = parser.parse_args([])
     assert defaults.seconds == PROTOCOL_SECONDS
-    assert defaults.seeds == [PROTOCOL_SEEDS[0]]
     assert set(demo_cmd.DEMO_SEEDS) <= set(PROTOCOL_SEEDS)
+    assert set(demo_cmd.DEMO_MODES) <= set(PROTOCOL_MODES)
+    assert set(demo_cmd.DEMO_TRAJECTORIES) <= set(PROTOCOL_TRAJECTORIES)
     assert defaults.cnn_latency_ms == PROTOCOL_CNN_LATENCY_MS
     assert parser.parse_args(["--cnn-latency-ms", "measured"]).cnn_latency_ms is None
     assert defaults.worlds == list(PROTOCOL_WORLDS)
-    assert defaults.modes == list(PROTOCOL_MODES)
-    assert defaults.trajectories == list(PROTOCOL_TRAJECTORIES)
+    # the default part: both forests, the manoeuvring trajectories, seed 0, three modes
+    assert demo_cmd.demo_part(defaults) == (list(PROTOCOL_WORLDS), ["zigzag", "escape"], [0],
+                                            ["cnn", "alg2", "fused"])
+    assert demo_cmd.DEMO_CHASES == 12
+    # --full: the whole protocol, as eval/chase.py flies it
+    full = demo_cmd.demo_part(parser.parse_args(["--full"]))
+    assert full == (list(PROTOCOL_WORLDS), list(PROTOCOL_TRAJECTORIES), list(PROTOCOL_SEEDS),
+                    list(PROTOCOL_MODES))
+    assert demo_cmd.FULL_CHASES == len(PROTOCOL_WORLDS) * len(PROTOCOL_TRAJECTORIES) * len(
+        PROTOCOL_SEEDS) * len(PROTOCOL_MODES) == 120
 
 
 def test_the_chase_latency_is_given_or_measured(monkeypatch):
@@ -165,3 +176,80 @@ def test_the_chase_latency_is_given_or_measured(monkeypatch):
                         lambda detector, verifier, size: 97.5 if size == (96, 72) else 0.0)
     assert chase_cnn_latency_ms(None, "d.pt", "none", (96, 72)) == (
         97.5, "measured on this host, 1 thread")
+
+
+def _pinned_snn_latency(monkeypatch):
+    """The SNN's latency fixed (it is measured per chase; a CNN result's hand-over epoch can
+    depend on it), so rows compare in full."""
+    from spikefuse.sim import chase
+
+    monkeypatch.setattr(chase, "measure_filter_latency_ms", lambda cfg: 0.08)
+
+
+def _same_row(a, b):
+    def values(row):
+        return {k: ("nan" if v != v else v) for k, v in row.items()
+                if k not in ("wall_s", "cpu_s")}
+
+    return values(a) == values(b)
+
+
+def test_a_worker_reused_flies_the_chases_of_fresh_processes(monkeypatch):
+    from spikefuse.sim.chase_protocol import ChaseWorker
+
+    _pinned_snn_latency(monkeypatch)
+    jobs = [ChaseJob(world=world, trajectory="zigzag", seed=seed, mode=mode, **TINY)
+            for world, seed, mode in (("sparse-forest", 0, "cnn"), ("dense-forest", 0, "alg2"),
+                                      ("sparse-forest", 0, "fused"),
+                                      ("sparse-forest", 1, "cnn"))]
+    fresh = [run_chase_job(job) for job in jobs]
+    worker = ChaseWorker(render_threads=1, max_worlds=2)
+    reused = [worker.run(job) for job in jobs]
+    for (row, trace), (other_row, other_trace) in zip(fresh, reused, strict=True):
+        assert _same_row(row, other_row)
+        np.testing.assert_array_equal(trace.predator_xy, other_trace.predator_xy)
+    # the worlds kept: the last two built (sparse seed 0 built once, then dense, sparse seed 1)
+    assert [(k[0].name, k[1]) for k in worker._worlds] == [("dense-forest", 0),
+                                                           ("sparse-forest", 1)]
+    with pytest.raises(ValueError, match="render_threads"):
+        ChaseWorker(render_threads=0)
+    with pytest.raises(ValueError, match="max_worlds"):
+        ChaseWorker(max_worlds=0)
+
+
+def test_a_world_built_for_other_settings_is_refused():
+    from spikefuse.sim.chase import ChaseConfig, oracle_detector, run_chase
+    from spikefuse.sim.world import World
+
+    sim, fcfg, _ = chase_setup(ChaseJob(world="sparse-forest", trajectory="zigzag", seed=2,
+                                        mode="cnn", **TINY))
+    chase = ChaseConfig(mode="cnn", cnn_latency_ms=30.0, snn_latency_ms=0.08)
+    for world in (World.build("sparse-forest", 3), World.build("dense-forest", 2)):
+        with pytest.raises(ValueError, match="world given was built"):
+            run_chase(sim, chase, oracle_detector(), oracle=True, filter_config=fcfg,
+                      world=world)
+
+
+def test_fused_is_cnn_track_while_the_tracker_is_offered_no_events(monkeypatch):
+    from spikefuse.sim.chase import ChaseConfig, fused_steers_as_cnn_track
+
+    assert fused_steers_as_cnn_track(ChaseConfig())
+    offered = ChaseConfig(tracker=dataclasses.replace(ChaseConfig().tracker,
+                                                      events_when="cnn_missing"))
+    assert not fused_steers_as_cnn_track(offered)
+    assert not fused_steers_as_cnn_track(ChaseConfig(readout_applies=False))
+    _pinned_snn_latency(monkeypatch)
+    rows = {job.mode: row for job, row, _ in run_chase_jobs(
+        [ChaseJob(world="dense-forest", trajectory="escape", seed=0, mode=mode, **TINY)
+         for mode in ("cnn-track", "fused")])}
+    assert _same_row({**rows["fused"], "mode": ""}, {**rows["cnn-track"], "mode": ""})
+
+
+def test_workers_render_on_their_share_of_the_cpus(monkeypatch):
+    from spikefuse.sim import render
+    from spikefuse.sim.chase_protocol import worker_render_threads
+
+    monkeypatch.setattr(render, "default_render_threads", lambda: 2)
+    assert [worker_render_threads(n) for n in (1, 2, 3)] == [2, 1, 1]
+    monkeypatch.setattr(render, "default_render_threads", lambda: 8)
+    assert [worker_render_threads(n) for n in (1, 2, 3)] == [8, 4, 2]

@@ -522,3 +522,33 @@ def test_filter_localizes_a_close_prey(close_prey_setup):
                     np.linalg.norm(np.asarray(out.position) - gt.center[i])) <= 50)
     assert len(hits) > 150
     assert np.mean(hits) >= 0.8, f"within 50 px in {np.mean(hits):.1%} of visible epochs"
+
+
+def _dataset_files(out):
+    return {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.rglob("*"))
+            if p.is_file() and p.suffix in (".csv", ".json")}
+
+
+def test_dataset_in_a_pool_equals_in_process(tmp_path):
+    from spikefuse.cli import dataset_cmd
+
+    argv = ["--worlds", "sparse-forest", "--trajectories", "straight", "--seeds", "0-2",
+            "--seconds", "0.2", "--size", "64x48", "--no-progress"]
+    for name, jobs in (("one", "1"), ("pool", "2")):
+        assert dataset_cmd.run(_parse(dataset_cmd, [*argv, "--jobs", jobs, "--out",
+                                                    str(tmp_path / name)])) == 0
+    one, pool = _dataset_files(tmp_path / "one"), _dataset_files(tmp_path / "pool")
+    assert len(one) == 5 and one == pool  # index.csv, dataset.json, 3 label CSVs
+
+
+@pytest.mark.slow
+def test_dataset_on_ray_equals_the_pool(tmp_path):
+    pytest.importorskip("ray", reason="Ray is an extra: pip install -e '.[ray]'")
+    from spikefuse.cli import dataset_cmd
+
+    argv = ["--worlds", "sparse-forest", "--trajectories", "straight", "--seeds", "0-2",
+            "--seconds", "0.2", "--size", "64x48", "--no-progress", "--jobs", "2"]
+    assert dataset_cmd.run(_parse(dataset_cmd, [*argv, "--out", str(tmp_path / "pool")])) == 0
+    assert dataset_cmd.run(_parse(dataset_cmd, [*argv, "--ray", "--out",
+                                                str(tmp_path / "ray")])) == 0
+    assert _dataset_files(tmp_path / "ray") == _dataset_files(tmp_path / "pool")
