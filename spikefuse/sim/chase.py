@@ -288,12 +288,17 @@ class ChaseController:
             :class:`~spikefuse.detect.infer.FrameDetector`), or ``oracle_detector(...)``
             (then set ``oracle=True``).
         oracle: ``detect`` takes ``(rgb, truth)`` payloads instead of frames.
+        record_layer3: keep each epoch's layer-3 survivors in :attr:`layer3` (for the chase's
+            video; the outputs are the same either way).
     """
 
     def __init__(self, config: ChaseConfig, filter_config: FilterConfig, intrinsics: Any,
-                 detect: Callable[[Any], Detection], oracle: bool = False) -> None:
+                 detect: Callable[[Any], Detection], oracle: bool = False,
+                 record_layer3: bool = False) -> None:
         self.config = config
-        self.filter = StreamingFilter(filter_config)
+        self.filter = StreamingFilter(filter_config, return_maps=bool(record_layer3))
+        self.layer3: list[tuple[int, np.ndarray]] | None = [] if record_layer3 else None
+        """``(epoch end µs, (N, 2) int (x, y) px)`` per epoch with ``record_layer3``."""
         self.fx = float(intrinsics.fx)
         self.fy = float(intrinsics.fy)
         self.width, self.height = filter_config.sensor_size
@@ -363,6 +368,9 @@ class ChaseController:
             v_h, v_v = self._self_velocity(gyro)
             depth = None if obs.depth is None else np.asarray(obs.depth, dtype=np.float64)
             out = self.filter.end_epoch(v_h, v_v, depth)
+            if self.layer3 is not None:
+                ys, xs = np.nonzero(out.s3)
+                self.layer3.append((t_us, np.stack([xs, ys], 1)))
             found = snn_found(out) if self.config.snn_found_rule else bool(out.found)
             # the state at a tick carries the rates held since the previous tick (the sim
             # applies this tick's command afterwards): the reading now is the epoch's rate
@@ -550,7 +558,7 @@ def run_chase(sim_config: Any, chase: ChaseConfig, detect: Callable[[Any], Detec
               out_path: Any = None, progress: bool = False,
               on_frame: Callable[[int, np.ndarray], None] | None = None,
               radius_px: float = 50.0, *, world: Any = None,
-              render_threads: int | None = None
+              render_threads: int | None = None, record_layer3: bool = False
               ) -> tuple[ChaseResult, ChaseController, Recording]:
     """Simulates one closed-loop chase and scores it.
 
@@ -570,6 +578,7 @@ def run_chase(sim_config: Any, chase: ChaseConfig, detect: Callable[[Any], Detec
             sim builds it; see :func:`~spikefuse.sim.simulate.simulate`).
         render_threads: threads of each render (``None``: the CPUs this process may run on;
             the chase does not depend on it).
+        record_layer3: the controller keeps each epoch's layer-3 survivors (for a video).
 
     Returns:
         ``(result, controller, recording)``; close the recording when file-backed.
@@ -586,7 +595,8 @@ def run_chase(sim_config: Any, chase: ChaseConfig, detect: Callable[[Any], Detec
         raise ValueError(f"the filter's sensor {fcfg.sensor_size} / epoch {fcfg.epoch_us} µs "
                          f"must match the sim's {(cfg.width, cfg.height)} / {cfg.epoch_us} µs")
     intr = default_intrinsics(cfg.width, cfg.height, cfg.hfov_deg)
-    controller = ChaseController(chase, fcfg, intr, detect, oracle=oracle)
+    controller = ChaseController(chase, fcfg, intr, detect, oracle=oracle,
+                                 record_layer3=record_layer3)
     recording = simulate(cfg, out_path, controller=controller, progress=progress,
                          on_frame=on_frame, world=world, render_threads=render_threads)
     return score_chase(controller, recording, cfg, radius_px), controller, recording

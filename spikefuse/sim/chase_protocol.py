@@ -350,7 +350,8 @@ class ChaseWorker:
         res, controller, recording = run_chase(sim, chase, detect, oracle=job.oracle,
                                                filter_config=fcfg, on_frame=on_frame,
                                                world=self.world(sim),
-                                               render_threads=self.render_threads)
+                                               render_threads=self.render_threads,
+                                               record_layer3=bool(job.video_path))
         row = chase_row(res, world=job.world, trajectory=job.trajectory, seed=job.seed)
         row["wall_s"] = time.perf_counter() - t0
         row["cpu_s"] = time.process_time() - cpu0

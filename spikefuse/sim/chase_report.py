@@ -321,15 +321,17 @@ def latency_accuracy_points(result: ChaseResult) -> dict[str, tuple[float, float
 
 def write_chase_video(path: str | Path, frames: Sequence[tuple[int, np.ndarray]],
                       controller: Any, recording: Any) -> Path | None:
-    """A chase's frames with what the system saw drawn on them: the events of the last frame
-    period (white), the SNN's point (yellow circle), the latest CNN box available at the
-    frame's time (green), the fused point (red cross) and the suspicion score.
+    """A chase's video in real time, one panelled frame per rendered frame
+    (:func:`~spikefuse.fusion.overlay.compose_panels`): the camera with the latest CNN box
+    available at the frame's time; the events of the last frame period with layer 3's survivors
+    (kept by a controller made with ``record_layer3``) and the SNN's point; the fused point, the
+    prey's true box and the suspicion trace; a legend.
 
     Args:
         path: the mp4 to write.
         frames: ``(t_us, rgb)`` per rendered frame (``run_chase``'s ``on_frame``), RGB uint8.
         controller: the chase's :class:`~spikefuse.sim.chase.ChaseController`.
-        recording: the chase's recording (its events).
+        recording: the chase's recording (its events and ground truth).
 
     Returns:
         ``path``, or ``None`` without frames (nothing written).
@@ -337,33 +339,41 @@ def write_chase_video(path: str | Path, frames: Sequence[tuple[int, np.ndarray]]
     Raises:
         ValueError: when OpenCV cannot write the file.
     """
-    import cv2
-
     from spikefuse.cli.outputs import mp4_writer
-    from spikefuse.fusion.overlay import draw_streams
+    from spikefuse.fusion.overlay import compose_panels
 
     if not frames:
         return None
     tl = controller.timeline
     snn, fused = tl.streams["snn"], tl.streams["fused"].arrays()
-    h, w = frames[0][1].shape[:2]
+    layer3 = controller.layer3 or []
+    l3_t = np.asarray([t for t, _ in layer3], dtype=np.int64)
     period = int(frames[1][0] - frames[0][0]) if len(frames) > 1 else 33_333
-    writer = mp4_writer(Path(path), 1e6 / period, (w, h), Path(path))
+    truth = recording.ground_truth
+    threshold = int(controller.config.fusion.suspicion_threshold)
     events = recording.events
+    writer = None
     try:
         for t, rgb in frames:
-            img = (cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR) * 0.5).astype(np.uint8)
-            ev = events.read_time(t - period, t)
-            if ev.size:
-                img[ev["y"], ev["x"]] = (255, 255, 255)
-            f = draw_streams(img, t, snn, tl.cnn_runs, fused)
-            if f >= 0:
-                cv2.putText(img, f"{t / 1e6:5.2f} s  suspicion {int(fused['suspicion'][f])}",
-                            (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1,
-                            cv2.LINE_AA)
+            lo, hi = np.searchsorted(l3_t, [t - period, t], side="right")
+            s3 = np.concatenate([xy for _, xy in layer3[lo:hi]]) if hi > lo else \
+                np.zeros((0, 2), np.int64)
+            box = None
+            if truth is not None:
+                st = truth.at(t)
+                if st.visible and np.all(np.isfinite(st.box)):
+                    box = tuple(float(v) for v in st.box)
+            img = compose_panels(rgb, events.read_time(t - period, t), s3, t, snn,
+                                 tl.cnn_runs, fused, truth_box=box,
+                                 suspicion_threshold=threshold,
+                                 title=f"chase, steered by {controller.config.mode}")
+            if writer is None:
+                writer = mp4_writer(Path(path), 1e6 / period, (img.shape[1], img.shape[0]),
+                                    Path(path))
             writer.write(img)
     finally:
-        writer.release()
+        if writer is not None:
+            writer.release()
     return Path(path)
 
 

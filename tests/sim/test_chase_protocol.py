@@ -93,8 +93,10 @@ def test_workers_and_this_process_fly_the_same_chases(tmp_path):
     assert [k[3] for k in here] == ["cnn", "fused"]  # in job order with one process
     cap = cv2.VideoCapture(str(tmp_path / "fused.mp4"))
     n_frames = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    width = cap.get(cv2.CAP_PROP_FRAME_WIDTH)
     cap.release()
     assert n_frames >= 8  # 30 fps × 0.3 s
+    assert width >= 960  # three panels and a legend
     (tmp_path / "fused.mp4").unlink()
     pooled = {job.key: (row, trace) for job, row, trace in run_chase_jobs(jobs, processes=2)}
     assert pooled.keys() == here.keys()
@@ -253,3 +255,14 @@ def test_workers_render_on_their_share_of_the_cpus(monkeypatch):
     assert [worker_render_threads(n) for n in (1, 2, 3)] == [2, 1, 1]
     monkeypatch.setattr(render, "default_render_threads", lambda: 8)
     assert [worker_render_threads(n) for n in (1, 2, 3)] == [8, 4, 2]
+
+
+def test_the_video_does_not_change_the_chase(tmp_path):
+    """The filmed chase keeps the filter's layer maps; its row is the plain chase's."""
+    job = ChaseJob(world="sparse-forest", trajectory="zigzag", seed=2, mode="alg2", **TINY)
+    (_, plain, _), = run_chase_jobs([job])
+    (_, filmed, _), = run_chase_jobs([dataclasses.replace(
+        job, video_path=str(tmp_path / "v.mp4"))])
+    keep = lambda row: {k: v for k, v in row.items() if k not in TIMED and v == v}  # noqa: E731
+    assert keep(plain) == keep(filmed)
+    assert (tmp_path / "v.mp4").stat().st_size > 0
