@@ -8,14 +8,17 @@
         anchor_follows_snn=false                              # the paper's pseudo-code fusion
 
 Every run is a closed-loop chase (:func:`spikefuse.sim.chase.run_chase`). Rows go to
-``results.csv`` as they finish (a rerun skips the runs already there); then ``summary.md``
+``results.csv`` in the order of the runs (a rerun skips the runs already there); then ``summary.md``
 (per world and mode: time in view, time in the field of view, escapes, accuracy, tracking
 accuracy, throughput, latency; with both modes, fused against CNN-only run by run: longer /
 shorter / equal, sign test),
 ``paths_<world>.png`` (Fig. 6-like: top-view paths per mode and the distance against time, one
 trajectory and seed) and ``accuracy_latency.png`` (Fig. 7-like, every run) are written.
 ``--jobs`` runs chases in parallel processes (each with one torch thread, loading the detector
-and building each world once; on 2 CPUs with 2 processes each render uses one thread). The CNN
+and building each world once; on 2 CPUs with 2 processes each render uses one thread);
+``--ray [ADDRESS]`` flies them as Ray tasks instead (a local instance, or a cluster: see
+docs/design.md, "Sweeps on a cluster"), with the same rows in the same order. A chase that fails
+every attempt (``--retries``) is named and left out of the table, and the script exits 1. The CNN
 is the shipped detector alone (``--verifier none``, the default here): with its verifier,
 trained on real videos, the CNN-only chases kept the prey in view less in the dense forest
 (docs/results.md); it finds a drone at a top score ≥ 0.4 (``--score-threshold``;
@@ -180,7 +183,14 @@ def main(argv: list[str] | None = None) -> int:
                         "moved with the predator's rotation since their frame (the gyro; "
                         "ChaseConfig.follow_rotation, on by default; the CNN-only chases are "
                         "the same either way)")
-    p.add_argument("--jobs", type=int, default=1, help="parallel processes (1)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="parallel processes (1), or Ray actors with --ray")
+    p.add_argument("--ray", nargs="?", const=True, default=False, metavar="ADDRESS",
+                   help="fly the chases on Ray: a local instance with --jobs CPUs, or the "
+                        "cluster at ADDRESS ('auto', 'ray://host:10001'); pip install -e "
+                        "'.[ray]'")
+    p.add_argument("--retries", type=int, default=1,
+                   help="extra attempts of a chase that failed, before it is reported (1)")
     args = p.parse_args(argv)
     for name in ("worlds", "trajectories", "seeds", "modes"):  # each chase once
         setattr(args, name, list(dict.fromkeys(getattr(args, name))))
@@ -287,7 +297,15 @@ def main(argv: list[str] | None = None) -> int:
         writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
         if new_file:
             writer.writeheader()
-        for k, (job, row, trace) in enumerate(run_chase_jobs(jobs, args.jobs), 1):
+        failed = []
+        for k, (job, row, trace) in enumerate(run_chase_jobs(
+                jobs, args.jobs, ray=args.ray, retries=args.retries, failures="yield"), 1):
+            if trace is None:
+                failed.append((job, row))
+                print(f"[{k}/{len(jobs)}] {job.world} {job.trajectory} seed {job.seed} "
+                      f"{job.mode}: FAILED after {row.attempts} attempts: {row.error}",
+                      flush=True)
+                continue
             writer.writerow(row)
             fh.flush()
             done[job.key] = row
@@ -323,6 +341,12 @@ def main(argv: list[str] | None = None) -> int:
         f"runs_in_view_90 and escapes (counts).\n\n"
         f"```\n{table}\n```{paired}\n")
     print(f"wrote {csv_path}, {out / 'summary.md'} and figures")
+    if failed:
+        print(f"{len(failed)} of {len(jobs)} chases failed and are missing from the table "
+              "(run again to retry them): " + "; ".join(
+                  f"{j.world} {j.trajectory} seed {j.seed} {j.mode}: {f.error}"
+                  for j, f in failed), file=sys.stderr)
+        return 1
     return 0
 
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -337,6 +336,10 @@ class ChaseWorker:
             self._worlds[key] = World.build(config, seed)
         return self._worlds[key]
 
+    def __call__(self, job: ChaseJob) -> tuple[dict[str, Any], Any]:
+        """:meth:`run` (a worker of :func:`spikefuse.parallel.run_tasks`)."""
+        return self.run(job)
+
     def run(self, job: ChaseJob) -> tuple[dict[str, Any], Any]:
         """Flies and scores one chase here (see :func:`run_chase_job`)."""
         from spikefuse.sim.chase import run_chase
@@ -376,24 +379,6 @@ def run_chase_job(job: ChaseJob, render_threads: int | None = None
     return ChaseWorker(render_threads).run(job)
 
 
-_PROCESS_WORKER: ChaseWorker | None = None
-"""The :class:`ChaseWorker` of a worker process of :func:`run_chase_jobs`, set once by the
-pool's initializer (:func:`_init_chase_process`); ``None`` in any other process."""
-
-
-def _init_chase_process(render_threads: int) -> None:
-    """The pool's initializer: this worker process's :class:`ChaseWorker`."""
-    global _PROCESS_WORKER
-    _PROCESS_WORKER = ChaseWorker(render_threads)
-
-
-def _run_in_chase_process(job: ChaseJob) -> tuple[dict[str, Any], Any]:
-    """One chase in a worker process, by its :class:`ChaseWorker`."""
-    if _PROCESS_WORKER is None:
-        raise RuntimeError("not a chase worker process (run_chase_jobs initializes them)")
-    return _PROCESS_WORKER.run(job)
-
-
 def worker_render_threads(processes: int) -> int:
     """Threads of each render in ``processes`` chase processes: this process's CPUs shared
     out between them, at least 1 (on 2 CPUs with 2 processes, 1: more only adds hand-overs
@@ -403,41 +388,52 @@ def worker_render_threads(processes: int) -> int:
     return max(1, default_render_threads() // max(1, int(processes)))
 
 
-def run_chase_jobs(jobs: Sequence[ChaseJob], processes: int = 1
-                   ) -> Iterator[tuple[ChaseJob, dict[str, Any], Any]]:
-    """Runs chases, in ``processes`` worker processes (each one torch thread) or, with 1, here.
+def run_chase_jobs(jobs: Sequence[ChaseJob], processes: int = 1, *, ray: bool | str = False,
+                   retries: int = 0, failures: str = "raise"
+                   ) -> Iterator[tuple[ChaseJob, Any, Any]]:
+    """Runs chases here (``processes == 1``), in worker processes, or on Ray
+    (:func:`spikefuse.parallel.run_tasks`), and yields them in ``jobs`` order.
 
-    Each process flies its chases with one :class:`ChaseWorker` (the detector loaded and the
-    worlds built once per process; with several processes each render uses
-    :func:`worker_render_threads` threads); the rows and traces are those of chases flown one
-    per fresh process.
+    Each worker — a process of the pool, or a Ray actor — flies its chases with one
+    :class:`ChaseWorker` (the detector loaded and the worlds built once per worker, each render
+    on :func:`worker_render_threads` threads); the rows and traces are those of chases flown
+    one per fresh process, whichever engine flew them.
 
     Args:
         jobs: the chases.
-        processes: parallel processes (≥ 1).
+        processes: workers: parallel processes, or Ray actors (≥ 1).
+        ray: ``False``, ``True`` (a local Ray instance) or a Ray address.
+        retries: extra attempts of a chase that raised (≥ 0).
+        failures: ``"raise"`` — a chase that failed every attempt raises :class:`ValueError`
+            (naming it) when its turn comes; ``"yield"`` — it is yielded as
+            ``(job, TaskFailure, None)``.
 
     Yields:
-        ``(job, row, trace)`` per chase as it finishes (in ``jobs`` order with 1 process).
+        ``(job, row, trace)`` per chase, in ``jobs`` order.
 
     Raises:
-        ValueError: for ``processes`` < 1.
+        ValueError: for ``processes`` < 1, an unknown ``failures``, or a failed chase.
     """
-    if processes < 1:
+    import functools
+
+    from spikefuse.parallel import TaskFailure, run_tasks
+
+    if isinstance(processes, bool) or not isinstance(processes, int) or processes < 1:
         raise ValueError(f"processes must be ≥ 1; got {processes}")
-    if processes == 1 or len(jobs) <= 1:
-        worker = ChaseWorker()
-        for job in jobs:
-            yield (job, *worker.run(job))
-        return
-    with ProcessPoolExecutor(max_workers=processes, initializer=_init_chase_process,
-                             initargs=(worker_render_threads(processes),)) as pool:
-        futures = {pool.submit(_run_in_chase_process, job): job for job in jobs}
-        try:
-            for fut in as_completed(futures):
-                yield (futures[fut], *fut.result())
-        except BaseException:  # a failed chase (or an interrupt): run none of those queued
-            pool.shutdown(wait=True, cancel_futures=True)
-            raise
+    if failures not in ("raise", "yield"):
+        raise ValueError(f"failures must be 'raise' or 'yield'; got {failures!r}")
+    parallel = processes > 1 or (ray is not False and ray is not None)
+    factory = functools.partial(ChaseWorker, worker_render_threads(processes)) if parallel \
+        else ChaseWorker
+    for i, out in run_tasks(list(jobs), factory, jobs=processes, ray=ray, retries=retries,
+                            desc="chases", quiet=True):
+        if isinstance(out, TaskFailure):
+            if failures == "raise":
+                raise ValueError(f"chase {jobs[i].world}, {jobs[i].trajectory}, seed "
+                                 f"{jobs[i].seed}, {jobs[i].mode} failed: {out.error}")
+            yield jobs[i], out, None
+        else:
+            yield (jobs[i], *out)
 
 
 SUMMARY_COLUMNS = ("world", "mode", "runs", "in_view", "in_fov", "runs_in_view_90", "escapes",

@@ -323,3 +323,57 @@ def test_repeated_cells_run_once_and_bad_detector_settings_are_refused_first(
         chase_script.main(["--out", str(bad), "--detector", str(tmp_path / "none.pt"),
                            "--cnn-latency-ms", "30"])
     assert not bad.exists()
+
+
+TIMED = ("wall_s", "cpu_s", "median_latency_ms", "fused_latency_ms")
+"""Row columns with this host's measured SNN latency, wall or CPU time in them."""
+
+
+def _untimed(folder):
+    with (folder / "results.csv").open() as fh:
+        return [{k: v for k, v in r.items() if k not in TIMED} for r in csv.DictReader(fh)]
+
+
+def test_a_failing_chase_is_named_and_left_out(tmp_path, chase_script, capsys, monkeypatch):
+    from spikefuse.sim import chase_protocol
+
+    real = chase_protocol.ChaseWorker.run
+
+    def run(self, job):
+        if job.mode == "alg2":
+            raise RuntimeError("simulated crash")
+        return real(self, job)
+
+    monkeypatch.setattr(chase_protocol.ChaseWorker, "run", run)
+    args = ["--out", str(tmp_path), "--worlds", "sparse-forest", "--trajectories", "straight",
+            "--seeds", "0", "--seconds", "0.3", "--size", "96x72", "--oracle",
+            "--cnn-latency-ms", "30", "--modes", "cnn", "alg2"]
+    assert chase_script.main(args) == 1
+    captured = capsys.readouterr()
+    assert "alg2: FAILED after 2 attempts: RuntimeError: simulated crash" in captured.out
+    assert "1 of 2 chases failed" in captured.err
+    assert [r["mode"] for r in _untimed(tmp_path)] == ["cnn"]
+    monkeypatch.setattr(chase_protocol.ChaseWorker, "run", real)
+    assert chase_script.main(args) == 0
+    assert "1 chases to run (1 already" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_ray_flies_the_pools_chases_and_folders_resume_either_way(tmp_path, chase_script,
+                                                                   capsys):
+    pytest.importorskip("ray", reason="Ray is an extra: pip install -e '.[ray]'")
+    base = ["--worlds", "sparse-forest", "--trajectories", "straight", "zigzag", "--seconds",
+            "0.3", "--size", "96x72", "--oracle", "--cnn-latency-ms", "30", "--modes", "cnn",
+            "fused", "--jobs", "2"]
+    assert chase_script.main([*base, "--seeds", "0", "1", "--out", str(tmp_path / "pool")]) == 0
+    assert chase_script.main([*base, "--seeds", "0", "1", "--out", str(tmp_path / "ray"),
+                              "--ray"]) == 0
+    assert _untimed(tmp_path / "ray") == _untimed(tmp_path / "pool")  # row for row, in order
+    key = lambda r: (r["world"], r["trajectory"], r["seed"], r["mode"])  # noqa: E731
+    for first, then, name in ((["--ray"], [], "r2p"), ([], ["--ray"], "p2r")):
+        out = tmp_path / name
+        assert chase_script.main([*base, "--seeds", "0", "--out", str(out), *first]) == 0
+        capsys.readouterr()
+        assert chase_script.main([*base, "--seeds", "0", "1", "--out", str(out), *then]) == 0
+        assert "4 chases to run (4 already" in capsys.readouterr().out
+        assert sorted(_untimed(out), key=key) == sorted(_untimed(tmp_path / "pool"), key=key)
