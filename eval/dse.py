@@ -160,6 +160,13 @@ def main(argv: list[str] | None = None) -> int:
                         "'.[ray]'")
     p.add_argument("--retries", type=int, default=1,
                    help="extra attempts of a failed cell before it is reported (1)")
+    p.add_argument("--tune", type=int, default=None, metavar="N",
+                   help="search instead of the grid: Ray Tune tries N settings drawn from the "
+                        "grid's values (every sequence each), --jobs trials at a time, on a "
+                        "local Ray instance or --ray ADDRESS")
+    p.add_argument("--tune-metric", default="fused_tracking", choices=dse.TUNE_METRICS,
+                   help="what --tune maximises: its mean over the sequences (fused_tracking)")
+    p.add_argument("--tune-seed", type=int, default=0, help="the search's seed (0)")
     p.add_argument("--shard", default=None, help="run only shard k/n of the cells")
     p.add_argument("--report-only", action="store_true", help="only write the report")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -181,7 +188,12 @@ def main(argv: list[str] | None = None) -> int:
     if not args.report_only:
         out.mkdir(parents=True, exist_ok=True)
         sweep_path.write_text(json.dumps(recorded, indent=1))
-    if not args.report_only:
+    if args.tune is not None and not args.report_only:
+        if args.shard is not None:
+            raise ValueError("--tune searches the whole grid; it takes no --shard")
+        _tune(args, sweep, out, csv_path)
+        failures = []
+    elif not args.report_only:
         cells = dse.shard(dse.expand_cells(sweep, dse.list_sequences(sweep)), args.shard)
         done = dse.read_done(csv_path)
         todo = [c for c in cells if c.cell_id not in done]
@@ -212,6 +224,35 @@ def main(argv: list[str] | None = None) -> int:
         raise ValueError(f"{csv_path} does not exist: run the sweep first")
     print(report(out, sweep))
     return 1 if not args.report_only and failures else 0
+
+
+def _tune(args, sweep: dict, out: Path, csv_path: Path) -> None:
+    """Runs the Ray Tune search and appends its rows (see ``--tune``)."""
+    from spikefuse.parallel import _import_ray
+
+    ray = _import_ray()
+    for seq in dse.list_sequences(sweep):
+        if seq.source == "sim":
+            dse.ensure_sim_sequence(out, seq)
+    started = not ray.is_initialized()
+    if started:
+        kwargs = {"include_dashboard": False, "log_to_driver": False}
+        if args.ray not in (False, True):
+            kwargs["address"] = str(args.ray)
+        else:
+            kwargs["num_cpus"] = args.jobs
+        ray.init(**kwargs)
+    try:
+        trials = dse.tune_sweep(sweep, out, args.tune, args.tune_metric, jobs=args.jobs,
+                                seed=args.tune_seed, done=dse.read_done(csv_path))
+    finally:
+        if started:
+            ray.shutdown()
+    for _, _, rows in trials:
+        dse.write_rows(csv_path, rows)
+    print(f"Ray Tune: {len(trials)} settings, mean {args.tune_metric} over the sequences:")
+    for setting, score, _ in sorted(trials, key=lambda t: -t[1] if t[1] == t[1] else 1e9):
+        print(f"  {score:.3f}  " + ", ".join(f"{k}={v}" for k, v in setting.items()))
 
 
 if __name__ == "__main__":

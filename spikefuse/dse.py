@@ -223,6 +223,106 @@ def expand_cells(cfg: dict[str, Any], sequences: Sequence[Sequence_]) -> list[Ce
     return cells
 
 
+def setting_cells(cfg: dict[str, Any], sequences: Sequence[Sequence_],
+                  setting: dict[str, Any]) -> list[Cell]:
+    """The cells of one setting (a value per swept key; unnamed keys take the grid's first
+    value, else :data:`GRID_DEFAULTS`) on every sequence — the cells :func:`expand_cells`
+    gives that setting, with the same ids.
+
+    Raises:
+        ValueError: for a key that is not in :data:`GRID_KEYS`.
+    """
+    bad = set(setting) - set(GRID_KEYS)
+    if bad:
+        raise ValueError(f"unknown setting keys {sorted(bad)}; known: {list(GRID_KEYS)}")
+    values = {k: cfg["grid"].get(k, [GRID_DEFAULTS[k]])[0] for k in GRID_KEYS}
+    values.update(setting)
+    frozen = tuple((k, values[k]) for k in GRID_KEYS)
+    fixed = _freeze(cfg.get("fixed", {}))
+    return [Cell(cfg["name"], seq, frozen, fixed) for seq in sequences]
+
+
+def tune_search_space(cfg: dict[str, Any]) -> dict[str, list[Any]]:
+    """The keys a search varies: every grid list with more than one value."""
+    return {k: list(v) for k, v in cfg["grid"].items() if len(v) > 1}
+
+
+TUNE_METRICS = ("fused_accuracy", "fused_tracking", "snn_accuracy", "snn_tracking",
+                "cnn_accuracy", "cnn_tracking")
+"""Row columns a Ray Tune search may maximise (their mean over the setting's sequences)."""
+
+
+def tune_sweep(cfg: dict[str, Any], out: Path, samples: int, metric: str = "fused_tracking",
+               jobs: int = 1, seed: int = 0, done: set[str] | None = None
+               ) -> list[tuple[dict[str, Any], float, list[dict[str, Any]]]]:
+    """A search over the sweep's grid with Ray Tune: ``samples`` settings drawn at random
+    from the grid's values (:func:`tune_search_space`, ``tune.choice`` per key, seeded), each
+    run on every sequence, ``jobs`` trials at a time; Ray must be initialised.
+
+    Args:
+        cfg: the sweep (:func:`load_sweep`).
+        out: the sweep's folder (its sequences and detections; Tune keeps its own files in
+            ``out/tune``).
+        samples: settings to try (≥ 1).
+        metric: the row column to maximise, one of :data:`TUNE_METRICS` (mean over the
+            sequences).
+        jobs: trials at a time (≥ 1).
+        seed: the search's seed.
+        done: cell ids already in the results (their cells are not run again; a setting drawn
+            twice by concurrent trials gives its rows once).
+
+    Returns:
+        ``(setting, score, new rows)`` per trial, in the order Tune numbered them.
+
+    Raises:
+        ValueError: for a bad metric or count, or a grid with nothing to search.
+    """
+    from ray import tune
+    from ray.tune.search.basic_variant import BasicVariantGenerator
+
+    if metric not in TUNE_METRICS:
+        raise ValueError(f"metric must be one of {list(TUNE_METRICS)}; got {metric!r}")
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+        raise ValueError(f"samples must be an integer ≥ 1; got {samples!r}")
+    space = tune_search_space(cfg)
+    if not space:
+        raise ValueError("the sweep's grid lists one value per key: nothing to search")
+    sequences = list_sequences(cfg)
+    skip = set(done or ())
+    out = Path(out).resolve()
+
+    def trial(config: dict[str, Any]) -> dict[str, Any]:
+        rows, scores = [], []
+        for cell in setting_cells(cfg, sequences, config):
+            if cell.cell_id in skip:
+                continue
+            row = run_cell(cell, out)
+            rows.append(row)
+        for row in rows:
+            scores.append(float(row[metric]))
+        return {"score": float(np.mean(scores)) if scores else float("nan"), "rows": rows}
+
+    tuner = tune.Tuner(
+        tune.with_resources(trial, {"cpu": 1}),
+        param_space={k: tune.choice(v) for k, v in space.items()},
+        tune_config=tune.TuneConfig(num_samples=samples, metric="score", mode="max",
+                                    max_concurrent_trials=jobs,
+                                    search_alg=BasicVariantGenerator(random_state=seed)),
+        run_config=tune.RunConfig(storage_path=str(out / "tune"), name=str(cfg["name"]),
+                                  verbose=0))
+    grid = tuner.fit()
+    results = []
+    seen: set[str] = set()
+    for res in sorted(grid, key=lambda r: r.metrics.get("trial_id", "")):
+        if res.error is not None:
+            raise ValueError(f"a Tune trial failed: {' '.join(str(res.error).split())[:300]}")
+        rows = [r for r in res.metrics["rows"] if r["cell_id"] not in seen]
+        seen.update(r["cell_id"] for r in rows)
+        setting = {k: res.config[k] for k in space}
+        results.append((setting, float(res.metrics["score"]), rows))
+    return results
+
+
 def shard(cells: Sequence[Cell], spec: str | None) -> list[Cell]:
     """Cells of shard ``k/n`` (1-based ``k``): every n-th cell from the k-th.
 

@@ -198,3 +198,30 @@ def test_ray_rows_equal_the_pools_and_resume_either_way(tmp_path, dse_script, ca
         assert dse_script.main([*base, "--out", str(out), *then]) == 0
         assert f"{n} done, {4 - n} to run" in capsys.readouterr().out
         assert sorted(_rows(out), key=key) == sorted(_rows(tmp_path / "pool"), key=key)
+
+
+def test_setting_cells_are_the_grids_cells():
+    sweep = dse.load_sweep(ROOT / "configs" / "dse" / "tiny.yaml")
+    seqs = dse.list_sequences(sweep)
+    grid_ids = [c.cell_id for c in dse.expand_cells(sweep, seqs)]
+    assert [c.cell_id for c in dse.setting_cells(sweep, seqs, {"span": 10})] == grid_ids[1:]
+    assert dse.tune_search_space(sweep) == {"span": [8, 10]}
+    with pytest.raises(ValueError, match="unknown setting keys"):
+        dse.setting_cells(sweep, seqs, {"spam": 1})
+
+
+@pytest.mark.slow
+def test_a_ray_tune_search_writes_the_grids_rows(tmp_path, dse_script, capsys):
+    pytest.importorskip("ray", reason="Ray is an extra: pip install -e '.[ray]'")
+    cfg = _tiny_fixed_latency(tmp_path, seeds=(0,))
+    base = ["--config", str(cfg), "--no-progress", "--jobs", "2"]
+    assert dse_script.main([*base, "--out", str(tmp_path / "grid")]) == 0
+    assert dse_script.main([*base, "--out", str(tmp_path / "tune"), "--tune", "4"]) == 0
+    out = capsys.readouterr().out
+    assert "Ray Tune: 4 settings, mean fused_tracking" in out and "span=" in out
+    grid = {r["cell_id"]: r for r in _rows(tmp_path / "grid")}
+    tuned = _rows(tmp_path / "tune")
+    assert tuned and len({r["cell_id"] for r in tuned}) == len(tuned)  # each cell once
+    for r in tuned:
+        assert r == grid[r["cell_id"]]
+    assert (tmp_path / "tune" / "report.md").is_file()
