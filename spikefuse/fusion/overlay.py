@@ -212,13 +212,20 @@ def compose_panels(rgb: np.ndarray, events: np.ndarray, s3_xy: np.ndarray, t_us:
         ev_img[ev["y"][on], ev["x"][on]] = EVENT_ON_BGR
     s3 = np.asarray(s3_xy, dtype=np.int64).reshape(-1, 2)
     ev_img = _scaled(ev_img, scale)
-    if s3.size:  # each survivor a square at least 3 px wide, over the events
+    if s3.size:
+        # a few survivors are drawn as squares at least 3 px wide; many (a scene the filter
+        # does not cancel) at their own size, blended so the events stay visible
         ph, pw = ev_img.shape[:2]
         mask = np.zeros((ph, pw), np.uint8)
         mask[np.clip(((s3[:, 1] + 0.5) * scale).astype(np.int64), 0, ph - 1),
              np.clip(((s3[:, 0] + 0.5) * scale).astype(np.int64), 0, pw - 1)] = 1
-        k = max(3, int(np.ceil(scale)) | 1)
-        ev_img[cv2.dilate(mask, np.ones((k, k), np.uint8)) > 0] = S3_BGR
+        sparse = len(np.unique(s3[:, 1] * w + s3[:, 0])) <= 0.01 * w * h
+        k = max(3, int(np.ceil(scale)) | 1) if sparse else max(1, int(np.ceil(scale)))
+        on = cv2.dilate(mask, np.ones((k, k), np.uint8)) > 0
+        if sparse:
+            ev_img[on] = S3_BGR
+        else:
+            ev_img[on] = (0.55 * np.asarray(S3_BGR) + 0.45 * ev_img[on]).astype(np.uint8)
     j = snn.latest_at(t_us)
     snn_found = j >= 0 and bool(snn.found[j])
     if snn_found:

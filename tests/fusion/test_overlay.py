@@ -167,6 +167,11 @@ def test_recording_panels_real_time_and_slow():
     assert {f.shape for f in fast} == {fast[0].shape} and fast[0].shape[1] >= MIN_VIDEO_WIDTH_PX
     # the patch's layer-3 survivors show in the events panel of some frame
     pw = fast[0].shape[1] // 3
-    assert any((f[:, pw:2 * pw] == S3_BGR).all(-1).any() for f in fast)
+    def magenta(img):  # S3_BGR, or blended over the events when survivors are many
+        b, g, r = (img[..., k].astype(int) for k in range(3))
+        return (b > 120) & (r > 120) & (g < 100)
+
+    assert S3_BGR == (255, 0, 255)
+    assert any(magenta(f[:, pw:2 * pw]).any() for f in fast)
     with pytest.raises(ValueError, match="fps"):
         next(recording_panels(rec, res, preset, fps=0.0))
