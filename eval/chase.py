@@ -41,6 +41,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from spikefuse.parallel import add_engine_arguments  # noqa: E402
 from spikefuse.sim.chase import CHASE_MODES, ChaseConfig  # noqa: E402
 from spikefuse.sim.chase_protocol import (  # noqa: E402
     CHASE_SCORE_THRESHOLD,
@@ -183,14 +184,7 @@ def main(argv: list[str] | None = None) -> int:
                         "moved with the predator's rotation since their frame (the gyro; "
                         "ChaseConfig.follow_rotation, on by default; the CNN-only chases are "
                         "the same either way)")
-    p.add_argument("--jobs", type=int, default=1,
-                   help="parallel processes (1), or Ray actors with --ray")
-    p.add_argument("--ray", nargs="?", const=True, default=False, metavar="ADDRESS",
-                   help="fly the chases on Ray: a local instance with --jobs CPUs, or the "
-                        "cluster at ADDRESS ('auto', 'ray://host:10001'); pip install -e "
-                        "'.[ray]'")
-    p.add_argument("--retries", type=int, default=1,
-                   help="extra attempts of a chase that failed, before it is reported (1)")
+    add_engine_arguments(p, "chases")
     args = p.parse_args(argv)
     for name in ("worlds", "trajectories", "seeds", "modes"):  # each chase once
         setattr(args, name, list(dict.fromkeys(getattr(args, name))))

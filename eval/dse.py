@@ -33,6 +33,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from spikefuse import dse  # noqa: E402
+from spikefuse.parallel import add_engine_arguments  # noqa: E402
 
 
 def _group(rows: list[dict], key: str, others: list[str] = ()) -> dict:
@@ -152,14 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--config", required=True, help="a configs/dse/*.yaml sweep")
     p.add_argument("--out", required=True, help="output folder (results.csv, report.md, …)")
-    p.add_argument("--jobs", type=int, default=1,
-                   help="parallel processes (1), or Ray actors with --ray")
-    p.add_argument("--ray", nargs="?", const=True, default=False, metavar="ADDRESS",
-                   help="run the cells on Ray: a local instance with --jobs CPUs, or the "
-                        "cluster at ADDRESS ('auto', 'ray://host:10001'); pip install -e "
-                        "'.[ray]'")
-    p.add_argument("--retries", type=int, default=1,
-                   help="extra attempts of a failed cell before it is reported (1)")
+    add_engine_arguments(p, "cells")
     p.add_argument("--tune", type=int, default=None, metavar="N",
                    help="search instead of the grid: Ray Tune tries N settings drawn from the "
                         "grid's values (every sequence each), --jobs trials at a time, on a "

@@ -305,9 +305,24 @@ def _ray_loop(ray, tasks, factory, jobs, retries, desc, quiet):
             ray.kill(actor)
 
 
+def add_engine_arguments(parser, tasks: str) -> None:
+    """``--jobs``, ``--ray [ADDRESS]`` and ``--retries`` of a command that runs ``tasks``
+    (e.g. ``"chases"``) through :func:`run_tasks`."""
+    parser.add_argument("--jobs", type=int, default=1,
+                        help=f"{tasks} run at once: processes (1), or Ray actors with --ray")
+    parser.add_argument("--ray", nargs="?", const=True, default=False, metavar="ADDRESS",
+                        help=f"run the {tasks} on Ray: a local instance with --jobs CPUs, or "
+                             "the cluster at ADDRESS ('auto', 'ray://host:10001'; the outputs "
+                             "on storage every machine shares); pip install -e '.[ray]'")
+    parser.add_argument("--retries", type=int, default=DEFAULT_RETRIES,
+                        help=f"extra attempts of one of the {tasks} that failed, before it is "
+                             f"reported ({DEFAULT_RETRIES})")
+
+
 def failures_report(failures: Sequence[TaskFailure]) -> str:
     """The failed tasks, one line each (empty when none failed)."""
     return "\n".join(f.describe() for f in failures)
 
 
-__all__ = ["DEFAULT_RETRIES", "TaskFailure", "failures_report", "run_tasks"]
+__all__ = ["DEFAULT_RETRIES", "TaskFailure", "add_engine_arguments", "failures_report",
+           "run_tasks"]

@@ -43,6 +43,7 @@ from typing import Any
 from spikefuse.cli.inputs import finite_float
 from spikefuse.cli.outputs import check_output_folder
 from spikefuse.cli.simulate_cmd import Mp4Writer, add_sim_arguments, config_from_args
+from spikefuse.parallel import add_engine_arguments
 
 HELP = "write many simulated sequences (videos + frame labels + index.csv, optional recordings)"
 
@@ -103,15 +104,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also write each sequence's full HDF5 recording")
     parser.add_argument("--overwrite", action="store_true",
                         help="write into a folder that already holds a dataset")
-    parser.add_argument("--jobs", type=int, default=1,
-                        help="sequences simulated at once: processes (1), or Ray actors with "
-                             "--ray")
-    parser.add_argument("--ray", nargs="?", const=True, default=False, metavar="ADDRESS",
-                        help="simulate on Ray: a local instance with --jobs CPUs, or the "
-                             "cluster at ADDRESS ('auto', 'ray://host:10001'); the output "
-                             "folder must be on storage every machine shares")
-    parser.add_argument("--retries", type=int, default=1,
-                        help="extra attempts of a failed sequence (1)")
+    add_engine_arguments(parser, "sequences")
     parser.add_argument("--start-spread", type=finite_float, default=15.0, metavar="DEG",
                         help="seeded spread of the prey's start bearing (±DEG) and elevation "
                              "(±DEG/2), for variety (default 15; 0 = straight ahead)")
