@@ -565,3 +565,26 @@ def test_velocity_from_poses_pure_translation():
     np.testing.assert_array_equal(tm, [500_000_000, 1_500_000_000])
     np.testing.assert_allclose(v, [[1, 2, 3]] * 2)
     np.testing.assert_allclose(w, 0, atol=1e-12)
+
+
+@pytest.mark.parametrize("kind", ["ros1", "mcap"])
+def test_a_bag_converted_to_the_projects_hdf5_reads_back_the_same(tmp_path, kind):
+    """``spikefuse convert`` of a bag: every stream of the HDF5 file equals the bag's."""
+    from spikefuse.cli import main
+    from spikefuse.events.hdf5 import read_hdf5
+
+    path, _ = _full_bag(tmp_path, kind, np.random.default_rng(3))
+    out = tmp_path / "bag.h5"
+    assert main(["--quiet", "convert", str(path), str(out)]) == 0
+    with rb.read_rosbag(path) as bag, read_hdf5(out) as h5:
+        assert h5.sensor_size == bag.sensor_size
+        np.testing.assert_array_equal(h5.events.read_all(), bag.events.read_all())
+        np.testing.assert_array_equal(h5.imu.t_us, bag.imu.t_us)
+        np.testing.assert_array_equal(h5.imu.gyro, bag.imu.gyro)
+        np.testing.assert_array_equal(h5.imu.accel, bag.imu.accel)
+        assert h5.intrinsics == bag.intrinsics
+        np.testing.assert_array_equal(h5.frames.t_us, bag.frames.t_us)
+        np.testing.assert_array_equal(np.asarray(h5.frames.values[:]), bag.frames.values[:])
+        np.testing.assert_array_equal(h5.linear_velocity.values[:], bag.linear_velocity.values)
+        np.testing.assert_array_equal(h5.ground_truth.box, bag.ground_truth.box)
+        np.testing.assert_array_equal(h5.ground_truth.visible, bag.ground_truth.visible)
