@@ -105,13 +105,20 @@ def reader_options(src: str | Path, args) -> dict:
 
     Returns:
         ``{"stall_timeout_s": S}`` for an ``.aedat4`` input, ``{"topics": {kind: topic}}`` for
-        a bag given ``--topic``, else ``{}``.
+        a bag given ``--topic``, ``{"progress": bar}`` (the emulation's) for a video, else
+        ``{}``.
 
     Raises:
         ValueError: for a ``--stall-timeout-s`` that is not positive, or ``--topic`` on an input
             that is not a bag (or a kind given twice).
     """
     out: dict = {}
+    from spikefuse.events.video import VIDEO_SUFFIXES
+
+    if Path(src).suffix.lower() in VIDEO_SUFFIXES:
+        from spikefuse.cli.progress import FrameProgress
+
+        out["progress"] = FrameProgress("emulate events", quiet=getattr(args, "quiet", False))
     topics = getattr(args, "topic", None)
     if topics:
         from spikefuse.events.rosbag import is_rosbag_path

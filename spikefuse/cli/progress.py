@@ -37,6 +37,32 @@ def progress_bar(iterable: Iterable | None = None, *, total: float | None = None
                 delay=BAR_DELAY_S, leave=False)
 
 
+class FrameProgress:
+    """A ``progress(done, total)`` callback (e.g. for
+    :func:`~spikefuse.events.video.video_to_recording`'s emulation) drawing one bar, closed
+    when ``done`` reaches ``total``.
+
+    Args:
+        desc: the bar's label.
+        unit: what one step is.
+        quiet: no bar.
+    """
+
+    def __init__(self, desc: str, unit: str = "frame", quiet: bool = False) -> None:
+        self.desc, self.unit, self.quiet = desc, unit, quiet
+        self.bar = None
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.bar is None:
+            self.bar = progress_bar(total=total, desc=self.desc, unit=self.unit,
+                                    quiet=self.quiet)
+        if self.bar.total != total:
+            self.bar.total = total
+        self.bar.update(done - self.bar.n)
+        if done >= total:
+            self.bar.close()
+
+
 def note(message: str, quiet: bool = False) -> None:
     """One line on stderr, unless ``quiet``."""
     if not quiet:

@@ -21,7 +21,7 @@ import dataclasses
 import json
 import math
 from collections import OrderedDict
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import NamedTuple
 
@@ -414,6 +414,7 @@ def video_to_recording(
     labels: str | Path | None = "auto",
     max_frames: int | None = None,
     start_frame: int = 0,
+    progress: Callable[[int, int], None] | None = None,
 ) -> Recording:
     """Turns a video into a :class:`~spikefuse.events.recording.Recording`.
 
@@ -438,6 +439,9 @@ def video_to_recording(
             ground-truth samples (see :func:`~spikefuse.events.labels.read_drone_labels`);
             when none falls in range the recording has no ground truth.
         max_frames: read at most this many frames.
+        progress: called as ``progress(frames done, frames expected)`` after each frame is
+            emulated, and once more with both equal at the end (the expected count is the
+            container's, capped by ``max_frames``; it may be off by a few).
         start_frame: first video frame to read (0-based).
 
     Returns:
@@ -467,12 +471,19 @@ def video_to_recording(
 
     chunks: list[np.ndarray] = []
     n_frames = 0
+    expected = max(0, info.frame_count - start_frame)
+    if max_frames is not None:
+        expected = min(expected, max_frames)
     for _, _, events in iter_video_events(
         path, emulator, start_frame=start_frame, max_frames=max_frames
     ):
         n_frames += 1
         if events.size:
             chunks.append(events)
+        if progress is not None:
+            progress(n_frames, max(expected, n_frames))
+    if progress is not None:
+        progress(n_frames, n_frames)
     if n_frames == 0:
         raise ValueError(
             f"{path}: OpenCV decodes no frame at or after frame {start_frame} (unreadable, "

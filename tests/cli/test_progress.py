@@ -84,3 +84,19 @@ def test_compile_is_announced_once(tmp_path, capsys):
     assert progress.announce_compile("the test's", again) is False
     assert capsys.readouterr().err == ""
     sys.modules.pop("fresh_kernels", None)
+
+
+def test_video_emulation_shows_a_bar(tmp_path, capsys, no_delay):
+    import cv2
+
+    video = tmp_path / "clip.mp4"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (64, 48))
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        writer.write(rng.integers(0, 255, (48, 64, 3), dtype=np.uint8))
+    writer.release()
+    assert main(["inspect", str(video)]) == 0
+    err = capsys.readouterr().err
+    assert "emulate events" in err and "/10 [" in err  # the frame count is known
+    assert main(["--quiet", "inspect", str(video)]) == 0
+    assert capsys.readouterr().err == ""
