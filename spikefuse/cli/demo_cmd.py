@@ -103,6 +103,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="steering modes (default " + " ".join(DEMO_MODES) + ": "
                         "CNN-only, Algorithm 2 and the system's steering; with --full the "
                         "protocol's: " + " ".join(MODES) + ")")
+    parser.add_argument("--slow", action="store_true",
+                        help="chase_fused.mp4 shows one SNN epoch per frame (slow motion) "
+                             "instead of real time")
     parser.add_argument("--full", action="store_true",
                         help=f"fly the whole protocol, {FULL_CHASES} chases: both forests × "
                         f"the trajectories {' '.join(TRAJECTORIES)} × seeds "
@@ -320,7 +323,8 @@ def run(args: argparse.Namespace) -> int:
                          detector=detector, verifier=args.verifier,
                          score_threshold=threshold, hist_bin=int(args.hist_bin),
                          video_path=str(tmp["chase_fused.mp4"])
-                         if (world, traj, seed) == video_cell and mode == video_mode else None)
+                         if (world, traj, seed) == video_cell and mode == video_mode else None,
+                         video_slow=bool(args.slow))
                 for world in worlds for traj in trajectories for seed in seeds
                 for mode in modes]
         rows, traces = [], {}

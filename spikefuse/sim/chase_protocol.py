@@ -215,6 +215,7 @@ class ChaseJob:
         readout: :class:`~spikefuse.fusion.readout.ReadoutConfig` overrides (``fused``,
             ``falanga``).
         video_path: write the chase's annotated frames to this mp4 (``None``: no video).
+        video_slow: the video shows one epoch per frame (slow motion) instead of real time.
     """
 
     world: str
@@ -237,6 +238,7 @@ class ChaseJob:
     tracker: Mapping[str, Any] = field(default_factory=dict)
     readout: Mapping[str, Any] = field(default_factory=dict)
     video_path: str | None = None
+    video_slow: bool = False
 
     @property
     def key(self) -> tuple[str, str, str, str]:
@@ -359,7 +361,8 @@ class ChaseWorker:
         row["wall_s"] = time.perf_counter() - t0
         row["cpu_s"] = time.process_time() - cpu0
         if job.video_path:
-            write_chase_video(job.video_path, frames, controller, recording)
+            write_chase_video(job.video_path, frames, controller, recording,
+                              slow=job.video_slow)
         return row, ChaseTrace.from_result(res)
 
 

@@ -320,8 +320,9 @@ def latency_accuracy_points(result: ChaseResult) -> dict[str, tuple[float, float
 
 
 def write_chase_video(path: str | Path, frames: Sequence[tuple[int, np.ndarray]],
-                      controller: Any, recording: Any) -> Path | None:
-    """A chase's video in real time, one panelled frame per rendered frame
+                      controller: Any, recording: Any, slow: bool = False) -> Path | None:
+    """A chase's video in real time (``slow``: one epoch per video frame, the latest rendered
+    frame held), one panelled frame per rendered frame
     (:func:`~spikefuse.fusion.overlay.compose_panels`): the camera with the latest CNN box
     available at the frame's time; the events of the last frame period with layer 3's survivors
     (kept by a controller made with ``record_layer3``) and the SNN's point; the fused point, the
@@ -332,6 +333,7 @@ def write_chase_video(path: str | Path, frames: Sequence[tuple[int, np.ndarray]]
         frames: ``(t_us, rgb)`` per rendered frame (``run_chase``'s ``on_frame``), RGB uint8.
         controller: the chase's :class:`~spikefuse.sim.chase.ChaseController`.
         recording: the chase's recording (its events and ground truth).
+        slow: one SNN epoch per video frame (at the rendered frame rate: slow motion).
 
     Returns:
         ``path``, or ``None`` without frames (nothing written).
@@ -353,9 +355,17 @@ def write_chase_video(path: str | Path, frames: Sequence[tuple[int, np.ndarray]]
     threshold = int(controller.config.fusion.suspicion_threshold)
     events = recording.events
     writer = None
+    frame_t = np.asarray([t for t, _ in frames], dtype=np.int64)
+    if slow:  # every epoch the controller saw, on the latest frame rendered by then
+        epoch_us = int(controller.filter.cfg.epoch_us)
+        ticks = [(int(t), frames[max(int(np.searchsorted(frame_t, t, side="right")) - 1, 0)][1],
+                  epoch_us) for t in (l3_t if l3_t.size else
+                                      np.asarray(tl.streams["snn"].t_us, dtype=np.int64))]
+    else:
+        ticks = [(int(t), rgb, period) for t, rgb in frames]
     try:
-        for t, rgb in frames:
-            lo, hi = np.searchsorted(l3_t, [t - period, t], side="right")
+        for t, rgb, span in ticks:
+            lo, hi = np.searchsorted(l3_t, [t - span, t], side="right")
             s3 = np.concatenate([xy for _, xy in layer3[lo:hi]]) if hi > lo else \
                 np.zeros((0, 2), np.int64)
             box = None
@@ -363,7 +373,7 @@ def write_chase_video(path: str | Path, frames: Sequence[tuple[int, np.ndarray]]
                 st = truth.at(t)
                 if st.visible and np.all(np.isfinite(st.box)):
                     box = tuple(float(v) for v in st.box)
-            img = compose_panels(rgb, events.read_time(t - period, t), s3, t, snn,
+            img = compose_panels(rgb, events.read_time(t - span, t), s3, t, snn,
                                  tl.cnn_runs, fused, truth_box=box,
                                  suspicion_threshold=threshold,
                                  title=f"chase, steered by {controller.config.mode}")

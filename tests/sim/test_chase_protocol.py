@@ -266,3 +266,13 @@ def test_the_video_does_not_change_the_chase(tmp_path):
     keep = lambda row: {k: v for k, v in row.items() if k not in TIMED and v == v}  # noqa: E731
     assert keep(plain) == keep(filmed)
     assert (tmp_path / "v.mp4").stat().st_size > 0
+
+
+def test_a_slow_chase_video_shows_every_epoch(tmp_path):
+    job = ChaseJob(world="sparse-forest", trajectory="zigzag", seed=2, mode="fused", **TINY,
+                   video_path=str(tmp_path / "slow.mp4"), video_slow=True)
+    list(run_chase_jobs([job]))
+    cap = cv2.VideoCapture(str(tmp_path / "slow.mp4"))
+    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    cap.release()
+    assert 0.3e6 / 3780 - 3 <= n <= 0.3e6 / 3780 + 1  # one frame per 3.78 ms epoch of 0.3 s
