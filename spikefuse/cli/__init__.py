@@ -25,6 +25,8 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("track", "spikefuse.cli.track_cmd",
      "SNN, CNN and fused localization on one latency-true clock: table, CSV, video"),
     ("demo", "spikefuse.cli.demo_cmd", "the built-in end-to-end demo"),
+    ("run", "spikefuse.cli.run_cmd",
+     "the live runtime: camera, network stream or real-time replay in; fused positions out"),
 )
 
 
