@@ -201,8 +201,11 @@ def test_ctrl_c_exits_130_with_one_line(tmp_path):
     out = tmp_path / "run.h5"
     cmd = [sys.executable, "-m", "spikefuse", "--quiet", "simulate", "--seconds", "60",
            "--size", "64x48", "--no-video", "--out", str(out)]
+    # a runner that starts the tests in the background (a non-interactive `cmd &`) has SIGINT
+    # ignored, and a child keeps that; Ctrl-C's default is what this test is about
     proc = subprocess.Popen(cmd, cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+                            text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and proc.poll() is None:  # until it writes its file

@@ -42,7 +42,10 @@ def _start_run(url, tmp_path, *extra):
     summary = tmp_path / "summary.json"
     cmd = [sys.executable, "-m", "spikefuse", "--quiet", "run", url, "--out", str(out),
            "--summary", str(summary), "--no-cnn", *extra]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # SIGINT at its default in the child, even when the tests run in the background (where a
+    # non-interactive shell ignores it and children keep that)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     return proc, out, summary
 
 
