@@ -126,8 +126,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--top-k", type=int, default=5, help="verifier candidates per frame (5)")
     p.add_argument("--detector-weight", type=float, default=None, metavar="W",
                    help="w of the combined score score^w · probability^(1-w) (default "
-                        "spikefuse.detect.verify.DETECTOR_SCORE_WEIGHT, 0.3; 0.5 before "
-                        "2026-12-18)")
+                        "spikefuse.detect.verify.DETECTOR_SCORE_WEIGHT, 0.3; 0.5 is the "
+                        "geometric mean)")
     args = p.parse_args(argv)
     if not (math.isfinite(args.radius) and args.radius > 0):
         p.error(f"--radius must be a finite number > 0; got {args.radius}")

@@ -290,7 +290,7 @@ def drone_candidates(output: dict, top_k: int, min_score: float
 
 DETECTOR_SCORE_WEIGHT = 0.3
 """The detector score's exponent ``w`` in the combined score ``score^w · probability^(1−w)``
-(0.5 is the geometric mean, used until 2026-12-18). Chosen with the shipped detector and
+(0.5 would be the geometric mean). Chosen with the shipped detector and
 verifier at the threshold 0.5 among 0.5, 0.4, 0.3, 0.2, 0.1 by the rule "best centre accuracy
 with at most 5 % false drones" on held-out frames (every 30th from frame 15 and every 3rd from
 frame 1), then checked on every 3rd frame from frame 2 (docs/results.md, "Detector")."""
