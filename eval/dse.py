@@ -222,26 +222,14 @@ def main(argv: list[str] | None = None) -> int:
 
 def _tune(args, sweep: dict, out: Path, csv_path: Path) -> None:
     """Runs the Ray Tune search and appends its rows (see ``--tune``)."""
-    from spikefuse.parallel import _import_ray
+    from spikefuse.parallel import ray_session
 
-    ray = _import_ray()
     for seq in dse.list_sequences(sweep):
         if seq.source == "sim":
             dse.ensure_sim_sequence(out, seq)
-    started = not ray.is_initialized()
-    if started:
-        kwargs = {"include_dashboard": False, "log_to_driver": False}
-        if args.ray not in (False, True):
-            kwargs["address"] = str(args.ray)
-        else:
-            kwargs["num_cpus"] = args.jobs
-        ray.init(**kwargs)
-    try:
+    with ray_session(True if args.ray is False else args.ray, args.jobs):
         trials = dse.tune_sweep(sweep, out, args.tune, args.tune_metric, jobs=args.jobs,
                                 seed=args.tune_seed, done=dse.read_done(csv_path))
-    finally:
-        if started:
-            ray.shutdown()
     for _, _, rows in trials:
         dse.write_rows(csv_path, rows)
     print(f"Ray Tune: {len(trials)} settings, mean {args.tune_metric} over the sequences:")

@@ -26,6 +26,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -230,13 +231,24 @@ def _import_ray():
     return ray
 
 
-def _run_ray(tasks, factory, jobs, address, retries, desc, quiet):
+@contextmanager
+def ray_session(address: bool | str, cpus: int):
+    """Ray, initialised for the block: a local instance with ``cpus`` CPUs (``address=True``)
+    or the cluster at ``address``; an instance already initialised is used as it is (and not
+    shut down).
+
+    Yields:
+        The ``ray`` module.
+
+    Raises:
+        ValueError: when Ray is not installed or cannot be started or reached.
+    """
     ray = _import_ray()
     started = False
     if not ray.is_initialized():
         kwargs = {"include_dashboard": False, "log_to_driver": False}
         if address is True:
-            kwargs["num_cpus"] = jobs
+            kwargs["num_cpus"] = cpus
         else:
             kwargs["address"] = str(address)
         try:
@@ -246,10 +258,15 @@ def _run_ray(tasks, factory, jobs, address, retries, desc, quiet):
             raise ValueError(f"cannot start or reach Ray ({where}): {_one_line(exc)}") from None
         started = True
     try:
-        yield from _ray_loop(ray, tasks, factory, jobs, retries, desc, quiet)
+        yield ray
     finally:
         if started:
             ray.shutdown()
+
+
+def _run_ray(tasks, factory, jobs, address, retries, desc, quiet):
+    with ray_session(address, jobs) as ray:
+        yield from _ray_loop(ray, tasks, factory, jobs, retries, desc, quiet)
 
 
 class _RayWorker:
@@ -284,12 +301,11 @@ def _ray_loop(ray, tasks, factory, jobs, retries, desc, quiet):
             done, _ = ray.wait(list(busy), num_returns=1)
             for ref in done:
                 i, actor = busy.pop(ref)
+                idle.append(actor)  # an actor that died is restarted by Ray
                 try:
                     ok, value = ray.get(ref)
-                    idle.append(actor)
-                except Exception as exc:  # noqa: BLE001 - the actor died; Ray restarts it
+                except Exception as exc:  # noqa: BLE001 - reported as the task's failure
                     ok, value = False, _one_line(exc)
-                    idle.append(actor)
                 if not ok:
                     fail = _failure_or_retry(i, tasks[i], value, attempts[i], retries)
                     if fail is None:
@@ -325,4 +341,4 @@ def failures_report(failures: Sequence[TaskFailure]) -> str:
 
 
 __all__ = ["DEFAULT_RETRIES", "TaskFailure", "add_engine_arguments", "failures_report",
-           "run_tasks"]
+           "ray_session", "run_tasks"]
