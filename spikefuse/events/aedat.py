@@ -291,6 +291,23 @@ def _lz4_frames_decode(data: bytes, what: str, limit: int = 64 << 20) -> bytes:
     return bytes(out)
 
 
+def _lz4_length(nibble: int, data: bytes, i: int, end: int, bad: ValueError
+                ) -> tuple[int, int]:
+    """An LZ4 length: the token's ``nibble``, extended by the bytes at ``i`` while it is 15
+    (each byte adds itself; 255 means another follows). Returns ``(length, next i)``."""
+    n = nibble
+    if nibble == 15:
+        while True:
+            if i >= end:
+                raise bad
+            b = data[i]
+            i += 1
+            n += b
+            if b != 255:
+                break
+    return n, i
+
+
 def _lz4_block_decode(data: bytes, i: int, end: int, out: bytearray, limit: int,
                       bad: ValueError) -> None:
     """Appends one LZ4 block's output to ``out`` (matches may reach into earlier blocks)."""
@@ -299,16 +316,7 @@ def _lz4_block_decode(data: bytes, i: int, end: int, out: bytearray, limit: int,
             raise bad
         token = data[i]
         i += 1
-        n_lit = token >> 4
-        if n_lit == 15:
-            while True:
-                if i >= end:
-                    raise bad
-                b = data[i]
-                i += 1
-                n_lit += b
-                if b != 255:
-                    break
+        n_lit, i = _lz4_length(token >> 4, data, i, end, bad)
         if i + n_lit > end:
             raise bad
         out += data[i:i + n_lit]
@@ -321,16 +329,8 @@ def _lz4_block_decode(data: bytes, i: int, end: int, out: bytearray, limit: int,
         i += 2
         if offset == 0 or offset > len(out):
             raise bad
-        n_match = (token & 15) + 4
-        if token & 15 == 15:
-            while True:
-                if i >= end:
-                    raise bad
-                b = data[i]
-                i += 1
-                n_match += b
-                if b != 255:
-                    break
+        n_match, i = _lz4_length(token & 15, data, i, end, bad)
+        n_match += 4
         if len(out) + n_match > limit:
             raise bad
         start = len(out) - offset
