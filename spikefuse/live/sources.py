@@ -403,23 +403,25 @@ class NetworkSource(LiveSource):
         if res is None:
             raise ValueError(f"{url}: the event stream states no resolution")
         self._events = ev
-        self._frames = self._imu = None
-        if frames_url is not None:
-            fh, fp = parse_tcp(frames_url)
-            fr = open_network_reader(fh, fp, connect_timeout_s, "--frames ")
-            if not fr.isFrameStreamAvailable():
-                raise ValueError(f"--frames {frames_url}: the stream carries no frames")
-            self._readers.append(fr)
-            self._frames = fr
-        if imu_url is not None:
-            ih, ip = parse_tcp(imu_url)
-            im = open_network_reader(ih, ip, connect_timeout_s, "--imu ")
-            if not im.isImuStreamAvailable():
-                raise ValueError(f"--imu {imu_url}: the stream carries no IMU data")
-            self._readers.append(im)
-            self._imu = im
+        self._frames = self._side_stream(frames_url, "--frames", "frames",
+                                         connect_timeout_s)
+        self._imu = self._side_stream(imu_url, "--imu", "IMU data", connect_timeout_s)
         self.info = SourceInfo(url, (int(res[0]), int(res[1])),
                                has_frames=self._frames is not None, has_imu=self._imu is not None)
+
+    def _side_stream(self, url: str | None, option: str, what: str, timeout_s: float):
+        """The reader of a ``--frames`` / ``--imu`` stream (``None`` without one), checked to
+        carry ``what``."""
+        if url is None:
+            return None
+        host, port = parse_tcp(url)
+        reader = open_network_reader(host, port, timeout_s, f"{option} ")
+        available = (reader.isFrameStreamAvailable() if option == "--frames"
+                     else reader.isImuStreamAvailable())
+        if not available:
+            raise ValueError(f"{option} {url}: the stream carries no {what}")
+        self._readers.append(reader)
+        return reader
 
     def _start(self, queue, frames, imu):
         self._spawn(poll_dv_input, self._events, self._stop, queue, None, None)
