@@ -262,6 +262,18 @@ def peak_window_counts(hist, window: int) -> np.ndarray:
     return (c[..., w:] - c[..., :-w]).max(axis=-1)
 
 
+def _check_found_settings(min_activity, peak_percent, prefix: str = "") -> None:
+    """:class:`ValueError` (names prefixed with ``prefix``) unless ``min_activity ≥ 1`` and
+    ``0 ≤ peak_percent ≤ 100`` are integers."""
+    if not isinstance(min_activity, Integral) or isinstance(min_activity, bool) \
+            or min_activity < 1:
+        raise ValueError(f"{prefix}min_activity must be an integer ≥ 1; got {min_activity!r}")
+    if not isinstance(peak_percent, Integral) or isinstance(peak_percent, bool) \
+            or not 0 <= peak_percent <= 100:
+        raise ValueError(f"{prefix}peak_percent must be an integer in 0 … 100; got "
+                         f"{peak_percent!r}")
+
+
 def snn_found(output, *, min_activity: int = CHASE_MIN_ACTIVITY,
               peak_percent: int = CHASE_PEAK_PERCENT,
               window_frac: float = CHASE_WINDOW_FRAC):
@@ -291,12 +303,7 @@ def snn_found(output, *, min_activity: int = CHASE_MIN_ACTIVITY,
     Raises:
         ValueError: on out-of-range settings or histograms of mismatched leading shapes.
     """
-    if not isinstance(min_activity, Integral) or isinstance(min_activity, bool) \
-            or min_activity < 1:
-        raise ValueError(f"min_activity must be an integer ≥ 1; got {min_activity!r}")
-    if not isinstance(peak_percent, Integral) or isinstance(peak_percent, bool) \
-            or not 0 <= peak_percent <= 100:
-        raise ValueError(f"peak_percent must be an integer in 0 … 100; got {peak_percent!r}")
+    _check_found_settings(min_activity, peak_percent)
     rows = np.rint(_as_numpy(output.row_hist)).astype(np.int64)
     cols = np.rint(_as_numpy(output.col_hist)).astype(np.int64)
     if rows.shape[:-1] != cols.shape[:-1]:
@@ -357,14 +364,7 @@ class FoundRule:
     window_frac: float = CHASE_WINDOW_FRAC
 
     def __post_init__(self):
-        if not isinstance(self.min_activity, Integral) or isinstance(self.min_activity, bool) \
-                or self.min_activity < 1:
-            raise ValueError(f"FoundRule.min_activity must be an integer ≥ 1; got "
-                             f"{self.min_activity!r}")
-        if not isinstance(self.peak_percent, Integral) or isinstance(self.peak_percent, bool) \
-                or not 0 <= self.peak_percent <= 100:
-            raise ValueError(f"FoundRule.peak_percent must be an integer in 0 … 100; got "
-                             f"{self.peak_percent!r}")
+        _check_found_settings(self.min_activity, self.peak_percent, "FoundRule.")
         window_bins(1, self.window_frac)  # checks the fraction
 
     def __call__(self, output):
